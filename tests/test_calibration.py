@@ -282,7 +282,7 @@ def _assert_one_clear_error(path: Path, registry: Registry, fragments: list[str]
 
 
 def test_directory_is_not_a_calibration(tmp_path: Path, registry: Registry) -> None:
-    from spinemocap_calibration.anipose import read_anipose_toml
+    from spinemocap.io.anipose_toml import read_anipose_toml
 
     with pytest.raises(CalibrationError, match="cannot read"):
         read_anipose_toml(tmp_path)

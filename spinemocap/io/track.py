@@ -35,6 +35,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from spinemocap.errors import TrackFileError
 from spinemocap.geometry import Rig
+from spinemocap.io.anipose_toml import rig_from_toml
 from spinemocap.io.atomic import atomic_path
 from spinemocap.io.layout_file import layout_from_json_text, layout_to_json
 from spinemocap.layout import TapeLayout
@@ -89,14 +90,7 @@ class Track:
 
     @property
     def rig(self) -> Rig:
-        import tempfile
-
-        from spinemocap_calibration.anipose import read_anipose_toml
-
-        with tempfile.TemporaryDirectory() as tmp:
-            path = Path(tmp) / "calibration.toml"
-            path.write_text(self.meta.calibration_toml, encoding="utf-8")
-            return read_anipose_toml(path)
+        return rig_from_toml(self.meta.calibration_toml, path="track calibration")
 
     @property
     def trajectories(self) -> Trajectories:

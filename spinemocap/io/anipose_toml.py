@@ -1,0 +1,154 @@
+"""Parsing the Anipose/aniposelib and Pose2Sim calibration TOML (DESIGN.md §3.2).
+
+The project's own calibration format (:func:`spinemocap.io.calibration.rig_to_toml` writes it, track
+files embed it), so the core parses it; the ``anipose-toml`` reader plugin calls :func:`read_anipose_toml`.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from spinemocap.errors import CalibrationError
+from spinemocap.geometry import Camera, Rig
+from spinemocap.geometry.camera import matrix_to_rodrigues
+from spinemocap.io.calibration import MAX_CALIBRATION_BYTES, natural_key
+
+MAX_IMAGE_PIXELS = 200_000_000
+MAX_CAMERAS = 256
+_UNIT_SCALE = {"m": 1.0, "mm": 1e-3}
+
+
+def _only_numbers(value: Any) -> bool:
+    """True if ``value`` is a number or (nested) lists of numbers: no strings, booleans or tables."""
+    stack = [value]
+    while stack:
+        item = stack.pop()
+        if isinstance(item, list):
+            stack.extend(item)
+        elif isinstance(item, bool) or not isinstance(item, (int, float)):
+            return False
+    return True
+
+
+def _numbers(value: Any, shape: tuple[int, ...], where: str, path: Path) -> np.ndarray:
+    if not _only_numbers(value):
+        raise CalibrationError(f"{where} must be numbers of shape {shape}", path=path)
+    try:
+        array = np.array(value, dtype=float)
+    except (TypeError, ValueError, OverflowError):
+        raise CalibrationError(f"{where} must be numbers of shape {shape}", path=path) from None
+    if array.shape != shape:
+        raise CalibrationError(f"{where} must have shape {shape}, got {array.shape}", path=path)
+    if not np.all(np.isfinite(array)):
+        raise CalibrationError(f"{where} contains a non-finite number", path=path)
+    return array
+
+
+def _whole_pixels(value: Any) -> bool:
+    if isinstance(value, bool):
+        return False
+    if isinstance(value, int):  # any size: no float() of huge TOML integers
+        return value >= 1
+    return isinstance(value, float) and math.isfinite(value) and value.is_integer() and value >= 1
+
+
+def _label(table_name: str) -> str:
+    """The table name as shown in messages (quoted when it has odd characters, e.g. a newline)."""
+    return table_name if table_name.isprintable() and table_name.strip() == table_name else repr(table_name)
+
+
+def _camera(table_name: str, table: dict[str, Any], path: Path, scale: float) -> Camera:
+    label = _label(table_name)
+    for key in ("size", "matrix", "distortions", "rotation", "translation"):
+        if key not in table:
+            raise CalibrationError(f"[{label}] is missing key {key!r}", path=path)
+    name = table.get("name", table_name)
+    if (not isinstance(name, str) or not name or not name.isprintable() or "/" in name or "\\" in name
+            or name in (".", "..")):
+        raise CalibrationError(f"[{label}].name must be a plain camera name, got {name!r}", path=path)
+    size = table["size"]
+    if not isinstance(size, list) or len(size) != 2 or not all(_whole_pixels(v) for v in size):
+        raise CalibrationError(f"[{label}].size must be [width, height] in whole pixels", path=path)
+    width, height = int(size[0]), int(size[1])
+    if width * height > MAX_IMAGE_PIXELS or width > 100_000 or height > 100_000:
+        raise CalibrationError(f"[{label}].size {width}×{height} is larger than any supported camera", path=path)
+    matrix = _numbers(table["matrix"], (3, 3), f"[{label}].matrix", path)
+    if matrix[0, 0] <= 0 or matrix[1, 1] <= 0 or not np.allclose(matrix[2], [0, 0, 1]) or matrix[1, 0] != 0:
+        raise CalibrationError(
+            f"[{label}].matrix is not an intrinsic matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0",
+            path=path,
+        )
+    dist_raw = table["distortions"]
+    n_dist = len(dist_raw) if isinstance(dist_raw, list) else -1
+    if n_dist not in (4, 5):
+        raise CalibrationError(f"[{label}].distortions must have 4 or 5 coefficients (k1, k2, p1, p2[, k3])", path=path)
+    dist = _numbers(dist_raw, (n_dist,), f"[{label}].distortions", path)
+    if table.get("fisheye", False) not in (False, 0):
+        raise CalibrationError(f"[{label}].fisheye = true: fisheye cameras are not supported yet", path=path)
+    rotation_raw = table["rotation"]
+    rot = np.array(rotation_raw, dtype=object)
+    if rot.shape == (3, 3):
+        matrix_r = _numbers(rotation_raw, (3, 3), f"[{label}].rotation", path)
+        if not (np.all(np.abs(matrix_r) <= 1.0 + 1e-5)  # before the products: no overflow
+                and np.allclose(matrix_r @ matrix_r.T, np.eye(3), atol=1e-5) and np.linalg.det(matrix_r) > 0):
+            raise CalibrationError(f"[{label}].rotation is a 3×3 matrix but not a rotation", path=path)
+        rvec = matrix_to_rodrigues(matrix_r)
+    else:
+        rvec = _numbers(rotation_raw, (3,), f"[{label}].rotation (Rodrigues vector)", path)
+        if np.any(np.abs(rvec) > 100) or np.linalg.norm(rvec) > 100:
+            raise CalibrationError(f"[{label}].rotation is not a plausible Rodrigues vector", path=path)
+    tvec = _numbers(table["translation"], (3,), f"[{label}].translation", path) * scale
+    return Camera(name=name, size_px=(width, height), matrix=matrix, distortion=dist,
+                  rotation_rodrigues=rvec, translation_m=tvec)
+
+
+def read_anipose_toml(path: str | Path, *, translation_unit: str = "m") -> Rig:
+    """Read an Anipose/Pose2Sim calibration; camera tables in numeric order (``cam_2`` < ``cam_10``)."""
+    path = Path(path)
+    try:
+        if path.stat().st_size > MAX_CALIBRATION_BYTES:
+            raise CalibrationError("file is too large for a calibration", path=path)
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise CalibrationError(f"cannot read: {exc.strerror or exc}", path=path) from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise CalibrationError("not UTF-8 text", path=path) from None
+    return rig_from_toml(text, path=path, translation_unit=translation_unit)
+
+
+def rig_from_toml(text: str, *, path: str | Path, translation_unit: str = "m") -> Rig:
+    """Parse calibration TOML text; ``path`` names its source in error messages."""
+    path = Path(path)
+    if translation_unit not in _UNIT_SCALE:
+        raise CalibrationError(f"translation unit {translation_unit!r}; choose one of: m, mm", path=path)
+    try:
+        doc = tomllib.loads(text)
+    except (tomllib.TOMLDecodeError, RecursionError) as exc:
+        raise CalibrationError(f"not valid TOML: {exc}", path=path) from None
+    tables = {k: v for k, v in doc.items() if k != "metadata" and isinstance(v, dict)}
+    stray = [k for k, v in doc.items() if k != "metadata" and not isinstance(v, dict)]
+    if stray:
+        raise CalibrationError(f"unexpected top-level key {stray[0]!r} (cameras are tables like [cam_0])", path=path)
+    if not tables:
+        raise CalibrationError("no camera tables (expected [cam_0], [cam_1], …)", path=path)
+    if len(tables) > MAX_CAMERAS:
+        raise CalibrationError(f"{len(tables)} camera tables; at most {MAX_CAMERAS} are supported", path=path)
+    scale = _UNIT_SCALE[translation_unit]
+    cameras = [_camera(name, tables[name], path, scale) for name in sorted(tables, key=natural_key)]
+    seen: dict[str, str] = {}
+    for table_name, cam in zip(sorted(tables, key=natural_key), cameras, strict=True):
+        if cam.name in seen:
+            raise CalibrationError(
+                f"[{_label(table_name)}].name {cam.name!r} duplicates the name of [{_label(seen[cam.name])}]",
+                path=path,
+            )
+        seen[cam.name] = table_name
+    return Rig(tuple(cameras))
+
