@@ -25,6 +25,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from spinemocap.errors import ConfigError
+from spinemocap.io._files import read_text_limited, validation_message
 
 MAX_CONFIG_BYTES = 1_000_000
 
@@ -115,14 +116,7 @@ def load_config_text(text: str, *, source: str = "<config>") -> dict[str, Any]:
 
 def read_config_file(path: str | Path) -> dict[str, Any]:
     path = Path(path)
-    try:
-        if path.stat().st_size > MAX_CONFIG_BYTES:
-            raise ConfigError("file is too large for a config", path=path)
-        text = path.read_bytes().decode("utf-8")
-    except OSError as exc:
-        raise ConfigError(f"cannot read: {exc.strerror or exc}", path=path) from None
-    except UnicodeDecodeError:
-        raise ConfigError("not UTF-8 text", path=path) from None
+    text = read_text_limited(path, max_bytes=MAX_CONFIG_BYTES, error=ConfigError, kind="config")
     return load_config_text(text, source=str(path))
 
 
@@ -136,7 +130,4 @@ def resolve_config(file_values: dict[str, Any] | None = None, overrides: dict[st
     try:
         return TrackConfig.model_validate(merged)
     except ValidationError as exc:
-        first = exc.errors()[0]
-        # repr() for keys with odd characters (a newline in a key must not break the one-line message)
-        where = ".".join(str(p) if str(p).isprintable() else repr(p) for p in first["loc"]) or "(top level)"
-        raise ConfigError(f"{where}: {first['msg']}", path=source) from None
+        raise ConfigError(validation_message(exc), path=source) from None

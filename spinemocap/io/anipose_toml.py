@@ -16,6 +16,7 @@ import numpy as np
 from spinemocap.errors import CalibrationError
 from spinemocap.geometry import Camera, Rig
 from spinemocap.geometry.camera import matrix_to_rodrigues
+from spinemocap.io._files import read_text_limited
 from spinemocap.io.calibration import MAX_CALIBRATION_BYTES, natural_key
 
 MAX_IMAGE_PIXELS = 200_000_000
@@ -110,16 +111,7 @@ def _camera(table_name: str, table: dict[str, Any], path: Path, scale: float) ->
 def read_anipose_toml(path: str | Path, *, translation_unit: str = "m") -> Rig:
     """Read an Anipose/Pose2Sim calibration; camera tables in numeric order (``cam_2`` < ``cam_10``)."""
     path = Path(path)
-    try:
-        if path.stat().st_size > MAX_CALIBRATION_BYTES:
-            raise CalibrationError("file is too large for a calibration", path=path)
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise CalibrationError(f"cannot read: {exc.strerror or exc}", path=path) from None
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError:
-        raise CalibrationError("not UTF-8 text", path=path) from None
+    text = read_text_limited(path, max_bytes=MAX_CALIBRATION_BYTES, error=CalibrationError, kind="calibration")
     return rig_from_toml(text, path=path, translation_unit=translation_unit)
 
 

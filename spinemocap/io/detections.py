@@ -22,8 +22,6 @@ Read it back with :func:`read_detections`; :meth:`Detections.frame` gives a
 
 from __future__ import annotations
 
-import io
-import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,9 +30,10 @@ from typing import Any, Literal
 import cv2
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
 
 from spinemocap.errors import InputError
+from spinemocap.io._files import load_npz_with_meta, read_bytes_limited
 from spinemocap.io.atomic import atomic_path
 from spinemocap.types import Dots2D, FrameDetections
 
@@ -174,25 +173,8 @@ _ARRAYS: dict[str, tuple[int, Any]] = {"frames": (1, np.int64), "counts": (2, np
 def read_detections(path: str | Path) -> Detections:
     """Read and validate a detections file; problems raise :class:`InputError` naming the file."""
     path = Path(path)
-    try:
-        if path.stat().st_size > MAX_DETECTIONS_BYTES:
-            raise InputError("file is too large for a detections file", path=path)
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise InputError(f"cannot read: {exc.strerror or exc}", path=path) from None
-    try:
-        archive = np.load(io.BytesIO(raw), allow_pickle=False)
-        entries = {name: archive[name] for name in archive.files}
-    except (ValueError, OSError, zipfile.BadZipFile, EOFError, KeyError) as exc:
-        raise InputError(f"not a spinemocap detections file (.npz): {exc}", path=path) from None
-    if "meta" not in entries:
-        raise InputError("not a spinemocap detections file: no 'meta' entry", path=path)
-    try:
-        meta = DetectionsMeta.model_validate_json(entries["meta"].tobytes())
-    except ValidationError as exc:
-        first = exc.errors()[0]
-        where = ".".join(str(p) for p in first["loc"]) or "(top level)"
-        raise InputError(f"meta.{where}: {first['msg']}", path=path) from None
+    raw = read_bytes_limited(path, max_bytes=MAX_DETECTIONS_BYTES, error=InputError, kind="detections file")
+    meta, entries = load_npz_with_meta(raw, DetectionsMeta, path=path, error=InputError, kind="detections file")
     arrays: dict[str, Any] = {}
     for name, (ndim, dtype) in _ARRAYS.items():
         if name not in entries or entries[name].ndim != ndim:

@@ -45,6 +45,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from spinemocap._arrays import set_frozen
 from spinemocap.errors import TrackFileError
+from spinemocap.io._files import validation_message
 from spinemocap.io.atomic import write_atomic, write_text_atomic
 
 GT_DIRNAME = "ground_truth"
@@ -238,9 +239,7 @@ def load_ground_truth(session_dir: str | Path) -> GroundTruth:
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise TrackFileError(f"not valid JSON: {exc}", path=meta_path) from None
     except ValidationError as exc:
-        first = exc.errors()[0]
-        where = ".".join(str(p) for p in first["loc"]) or "(top level)"
-        raise TrackFileError(f"{where}: {first['msg']}", path=meta_path) from None
+        raise TrackFileError(validation_message(exc), path=meta_path) from None
     arrays_path = _inside(directory, meta.arrays_file, "arrays_file")
     _inside(directory, meta.mask_pattern.split("{")[0] or ".", "mask_pattern")
     if not arrays_path.is_file():

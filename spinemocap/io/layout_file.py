@@ -10,6 +10,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from spinemocap.errors import LayoutError
+from spinemocap.io._files import read_text_limited, validation_message
 from spinemocap.layout import MAX_DOTS, TapeLayout
 
 MAX_LAYOUT_BYTES = 10_000_000
@@ -56,9 +57,7 @@ def layout_from_json_text(text: str, *, source: str = "<layout>") -> TapeLayout:
     try:
         model = LayoutModel.model_validate(data)
     except ValidationError as exc:
-        first = exc.errors()[0]
-        where = ".".join(str(p) if str(p).isprintable() else repr(p) for p in first["loc"]) or "(top level)"
-        raise LayoutError(f"{where}: {first['msg']}", path=source) from None
+        raise LayoutError(validation_message(exc), path=source) from None
     try:
         return model.to_layout()
     except LayoutError as exc:
@@ -67,15 +66,7 @@ def layout_from_json_text(text: str, *, source: str = "<layout>") -> TapeLayout:
 
 def read_layout_file(path: str | Path) -> TapeLayout:
     path = Path(path)
-    try:
-        size = path.stat().st_size
-        if size > MAX_LAYOUT_BYTES:
-            raise LayoutError(f"file is {size} bytes; layouts are at most {MAX_LAYOUT_BYTES}", path=path)
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise LayoutError(f"cannot read: {exc.strerror or exc}", path=path) from None
-    except UnicodeDecodeError:
-        raise LayoutError("not UTF-8 text", path=path) from None
+    text = read_text_limited(path, max_bytes=MAX_LAYOUT_BYTES, error=LayoutError, kind="layout")
     return layout_from_json_text(text, source=str(path))
 
 

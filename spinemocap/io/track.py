@@ -22,19 +22,18 @@ Read it back with :func:`read_track`.
 
 from __future__ import annotations
 
-import io
 import json
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
 
 from spinemocap.errors import TrackFileError
 from spinemocap.geometry import Rig
+from spinemocap.io._files import load_npz_with_meta, read_bytes_limited
 from spinemocap.io.anipose_toml import rig_from_toml
 from spinemocap.io.atomic import atomic_path
 from spinemocap.io.layout_file import layout_from_json_text, layout_to_json
@@ -146,25 +145,8 @@ _ARRAYS = {"frames": (1, np.int64), "positions_m": (3, np.float64), "status": (2
 def read_track(path: str | Path) -> Track:
     """Read and validate a track file; any problem is a :class:`TrackFileError` naming the file."""
     path = Path(path)
-    try:
-        if path.stat().st_size > MAX_TRACK_BYTES:
-            raise TrackFileError("file is too large for a track", path=path)
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise TrackFileError(f"cannot read: {exc.strerror or exc}", path=path) from None
-    try:
-        archive = np.load(io.BytesIO(raw), allow_pickle=False)
-        entries = {name: archive[name] for name in archive.files}
-    except (ValueError, OSError, zipfile.BadZipFile, EOFError, KeyError) as exc:
-        raise TrackFileError(f"not a spinemocap track (.npz): {exc}", path=path) from None
-    if "meta" not in entries:
-        raise TrackFileError("not a spinemocap track: no 'meta' entry", path=path)
-    try:
-        meta = TrackMeta.model_validate_json(entries["meta"].tobytes())
-    except ValidationError as exc:
-        first = exc.errors()[0]
-        where = ".".join(str(p) for p in first["loc"]) or "(top level)"
-        raise TrackFileError(f"meta.{where}: {first['msg']}", path=path) from None
+    raw = read_bytes_limited(path, max_bytes=MAX_TRACK_BYTES, error=TrackFileError, kind="track")
+    meta, entries = load_npz_with_meta(raw, TrackMeta, path=path, error=TrackFileError, kind="track")
     arrays: dict[str, np.ndarray] = {}
     for name, (ndim, dtype) in _ARRAYS.items():
         if name not in entries:
