@@ -100,6 +100,20 @@ def test_train_tiny_model_from_scratch_resume_and_detect(tmp_path: Path) -> None
         weights=str(weights), device="cpu", threads=1)
     mask = detector.detect(draw_tape((320, 240), seed=3).image)
     assert mask.shape == (240, 320) and mask.dtype == bool
+    # other data: --resume refuses (its schedule and best IoU belong to the old data); --init-weights goes on
+    other = write_coco(tmp_path / "other", 4).parent
+    refused = CliRunner().invoke(app, [*args[:2], str(other), *args[3:], "--epochs", "3", "--resume"])
+    assert refused.exit_code != 0 and "other training data" in str(refused.exception), refused.output
+    tuned = tmp_path / "tuned.pt"
+    init = CliRunner().invoke(app, [*args[:2], str(other), "--out", str(tuned), *args[5:], "--epochs", "1",
+                                    "--image-size", "320", "--lr", "1e-8", "--init-weights", str(weights)])
+    assert init.exit_code == 0, init.output
+    tuned_payload = torch.load(tuned, weights_only=True)
+    assert tuned_payload["config"]["image_size"] == 96  # the configuration comes with the initial weights
+    assert tuned_payload["training"]["init_weights"] == str(weights)
+    key = "roi_heads.mask_predictor.mask_fcn_logits.weight"  # lr 1e-8: still the initial weights
+    assert torch.allclose(tuned_payload["state_dict"][key], torch.load(weights, weights_only=True)["state_dict"][key],
+                          atol=1e-6)
 
 
 def test_weights_files_are_never_unpickled(tmp_path: Path) -> None:

@@ -27,7 +27,9 @@ def train(
     device: Annotated[str, typer.Option(help="auto, cpu or cuda.")] = "auto",
     threads: Annotated[int | None, typer.Option(help="CPU threads for torch.")] = None,
     seed: Annotated[int, typer.Option(help="Random seed (order, augmentation, split).")] = 0,
-    resume: Annotated[bool, typer.Option("--resume", help="Continue from OUT.checkpoint.")] = False,
+    resume: Annotated[bool, typer.Option("--resume", help="Continue from OUT.checkpoint (same data).")] = False,
+    init_weights: Annotated[Path | None, typer.Option(
+        "--init-weights", help="Start from this weights file (e.g. to train on new data).")] = None,
     allow_download: Annotated[bool, typer.Option(
         "--allow-download", help="Start from torchvision's pretrained weights (downloads them).")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
@@ -43,6 +45,11 @@ def train(
     if detector == "maskrcnn":
         options = {"backbone": backbone, "image_size": image_size, "device": device, "threads": threads,
                    "allow_download": allow_download}
+    if init_weights is not None:
+        if detector != "maskrcnn":
+            raise UsageError("--init-weights is for the maskrcnn detector")
+        if not init_weights.is_file():
+            raise UsageError(f"initial weights not found: {init_weights}")
     model = build_detector("tape", detector, options)
     if not hasattr(model, "train"):
         raise PluginError(f"tape detector {detector!r} cannot be trained")
@@ -64,7 +71,8 @@ def train(
         report = model.train(data, out, epochs=epochs, batch_size=batch_size, lr=lr,
                              time_limit_s=None if time_limit is None else 60.0 * time_limit,
                              val_fraction=val_fraction, seed=seed, max_frames=max_frames, resume=resume,
-                             progress=on_progress, load_progress=on_load)
+                             progress=on_progress, load_progress=on_load,
+                             **({} if init_weights is None else {"init_weights": init_weights}))
     if report.stopped_by_time:
         typer.echo(f"stopped by the time limit after {report.elapsed_s / 60:.1f} min; continue with --resume")
     if report.best_val_iou is not None:

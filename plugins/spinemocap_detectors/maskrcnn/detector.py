@@ -75,19 +75,27 @@ class MaskRcnnTapeDetector:
 
     def train(self, data: Sequence[Path], out: Path, *, epochs: int = 20, batch_size: int = 2, lr: float = 1e-3,
               time_limit_s: float | None = None, val_fraction: float = 0.2, seed: int = 0,
-              max_frames: int | None = None, resume: bool = False,
+              max_frames: int | None = None, resume: bool = False, init_weights: str | Path | None = None,
               progress: Callable[[TrainProgress], None] | None = None,
               load_progress: Callable[[str, int, int], None] | None = None) -> TrainReport:
         """Train on ``data`` (synthetic captures or COCO files, see :mod:`~spinemocap_detectors.training_data`)
-        and write the weights file ``out`` (and ``out.checkpoint``)."""
+        and write the weights file ``out`` (and ``out.checkpoint``).
+
+        ``init_weights`` : start from this weights file's model (its configuration replaces this
+        detector's), e.g. to go on training on new data; ``resume`` continues an interrupted run
+        on the same data."""
         from spinemocap_detectors.maskrcnn.train import train_maskrcnn
         from spinemocap_detectors.training_data import load_samples, split_groups
+
+        if init_weights is not None and not resume:
+            _, self.config, _ = load_model(init_weights)
 
         samples = load_samples(data, image_size=self.config.image_size, max_frames=max_frames,
                                progress=load_progress)
         train, val = split_groups(samples, val_fraction, seed=seed)
         options = TrainOptions(epochs=epochs, batch_size=batch_size, lr=lr, time_limit_s=time_limit_s, seed=seed,
-                               device=self.device_name, threads=self.threads, pretrained=self.allow_download)
+                               device=self.device_name, threads=self.threads, pretrained=self.allow_download,
+                               init_weights=None if init_weights is None else str(init_weights))
         report = train_maskrcnn(train, val, Path(out), config=self.config, options=options, resume=resume,
                                 progress=progress)
         model, self.config, self.training = load_model(out)

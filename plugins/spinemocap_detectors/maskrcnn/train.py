@@ -10,12 +10,17 @@ After every epoch the validation IoU is computed: the union of the instance mask
 least 0.5, thresholded at 0.5, against the ground-truth mask of each held-out image that has
 tape (at the working size), averaged. The checkpoint ``<out>.checkpoint`` (model, optimiser,
 schedule, epoch, history) is written atomically after every epoch and when the time limit
-stops a run; ``resume=True`` continues from it. The weights file ``out`` holds the model of the
+stops a run; ``resume=True`` continues from it, with the same training data only (the checkpoint
+records a fingerprint of the sample names; the schedule, the epoch count and the best validation
+IoU would mean nothing with other data). To go on training on other data — new renders, the
+user's annotated images — start from a weights file instead (``init_weights``): its model, a new
+optimiser and a new schedule over ``epochs``. The weights file ``out`` holds the model of the
 epoch with the best validation IoU (the last epoch when there is no validation set).
 """
 
 from __future__ import annotations
 
+import hashlib
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -53,6 +58,8 @@ class TrainOptions:
     threads: int | None = None
     pretrained: bool = False
     """Start from torchvision's ImageNet (MobileNet) or COCO (ResNet-50) weights: downloads."""
+    init_weights: str | None = None
+    """Start from the model of this weights file (same configuration), new optimiser and schedule."""
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.batch_size < 1 or not self.lr > 0:
@@ -61,6 +68,15 @@ class TrainOptions:
 
 def checkpoint_path(out: Path) -> Path:
     return out.with_name(out.name + ".checkpoint")
+
+
+def data_fingerprint(train: Sequence[MaskSample], val: Sequence[MaskSample]) -> str:
+    """SHA-1 of the training and validation sample names and sizes (what ``resume`` must see again)."""
+    digest = hashlib.sha1()
+    for part, samples in (("train", train), ("val", val)):
+        for s in samples:
+            digest.update(f"{part}:{s.name}:{s.image.shape}\n".encode())
+    return digest.hexdigest()
 
 
 def _augment(image: np.ndarray, mask: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -129,7 +145,7 @@ def train_maskrcnn(train: Sequence[MaskSample], val: Sequence[MaskSample], out: 
         torch.set_num_threads(options.threads)
     device = pick_device(options.device)
     torch.manual_seed(options.seed)
-    model = build_model(config, pretrained=options.pretrained).to(device)
+    model = build_model(config, pretrained=options.pretrained and options.init_weights is None).to(device)
     params = [p for p in model.parameters() if p.requires_grad]
     optimiser = torch.optim.AdamW(params, lr=options.lr, weight_decay=1e-4)
     steps_per_epoch = math.ceil(len(train) / options.batch_size)
@@ -146,15 +162,26 @@ def train_maskrcnn(train: Sequence[MaskSample], val: Sequence[MaskSample], out: 
     history: list[dict[str, float]] = []
     start_epoch, best = 0, -1.0
     ckpt = checkpoint_path(out)
+    fingerprint = data_fingerprint(train, val)
     if resume and ckpt.is_file():
         state = load_payload(ckpt, what="checkpoint")
         if ModelConfig.from_dict(state["config"]) != config:
             raise InputError("the checkpoint was made with another model configuration", path=ckpt)
+        if state.get("data", fingerprint) != fingerprint:
+            raise InputError("the checkpoint was made with other training data (or another validation "
+                             "split); to train on new data start from its weights file instead "
+                             "(--init-weights)", path=ckpt)
         model.load_state_dict(state["state_dict"])
         optimiser.load_state_dict(state["optimiser"])
         schedule.load_state_dict(state["schedule"])
         start_epoch, history = int(state["epoch"]), list(state["history"])
         best = float(state["best"])
+    elif options.init_weights is not None:
+        init = load_payload(options.init_weights)
+        if ModelConfig.from_dict(init["config"]) != config:
+            raise InputError("the initial weights were made with another model configuration",
+                             path=options.init_weights)
+        model.load_state_dict(init["state_dict"])
     t0 = time.perf_counter()
     stopped = False
     epoch = start_epoch
@@ -186,15 +213,16 @@ def train_maskrcnn(train: Sequence[MaskSample], val: Sequence[MaskSample], out: 
                 stopped = True
                 break
         if stopped and step + 1 < steps_per_epoch:
-            _write_checkpoint(ckpt, model, optimiser, schedule, config, epoch, history, best)
+            _write_checkpoint(ckpt, model, optimiser, schedule, config, epoch, history, best, fingerprint)
             break
         iou = validation_iou(model, val, device) if val else None
         history.append({"epoch": epoch + 1, "loss": float(np.mean(losses)),
                         "val_iou": float("nan") if iou is None else iou, "elapsed_s": time.perf_counter() - t0})
         if iou is None or iou > best:
             best = best if iou is None else iou
-            save_weights(out, model, config, {"epochs": epoch + 1, "val_iou": iou, "history": history})
-        _write_checkpoint(ckpt, model, optimiser, schedule, config, epoch + 1, history, best)
+            save_weights(out, model, config, {"epochs": epoch + 1, "val_iou": iou, "history": history,
+                                              "init_weights": options.init_weights})
+        _write_checkpoint(ckpt, model, optimiser, schedule, config, epoch + 1, history, best, fingerprint)
         if progress is not None:
             progress(TrainProgress("epoch", epoch + 1, options.epochs, steps_per_epoch, steps_per_epoch,
                                    history[-1]["loss"], iou, time.perf_counter() - t0))
@@ -208,10 +236,10 @@ def train_maskrcnn(train: Sequence[MaskSample], val: Sequence[MaskSample], out: 
 
 def _write_checkpoint(path: Path, model: torch.nn.Module, optimiser: torch.optim.Optimizer,
                       schedule: Any, config: ModelConfig, epoch: int, history: list[dict[str, float]],
-                      best: float) -> None:
+                      best: float, data: str) -> None:
     payload = {"format": CHECKPOINT_FORMAT, "version": 1, "config": config.to_dict(),
                "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
                "optimiser": optimiser.state_dict(), "schedule": schedule.state_dict(), "epoch": epoch,
-               "history": history, "best": best}
+               "history": history, "best": best, "data": data}
     with atomic_path(path) as tmp:
         torch.save(payload, tmp)
