@@ -60,6 +60,8 @@ class TrainOptions:
     """Start from torchvision's ImageNet (MobileNet) or COCO (ResNet-50) weights: downloads."""
     init_weights: str | None = None
     """Start from the model of this weights file (same configuration), new optimiser and schedule."""
+    merge_gap_px: int = 8
+    """Tape pieces closer than this (px at working size) train as one instance (see ``_target``)."""
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.batch_size < 1 or not self.lr > 0:
@@ -87,17 +89,26 @@ def _augment(image: np.ndarray, mask: np.ndarray, rng: np.random.Generator) -> t
     return np.clip(img, 0, 255) / 255.0, np.ascontiguousarray(mask)
 
 
-def _target(mask: np.ndarray) -> dict[str, torch.Tensor]:
-    """One instance per connected piece of tape (pieces split by occluders are instances)."""
+def _target(mask: np.ndarray, merge_gap_px: int = 0) -> dict[str, torch.Tensor]:
+    """One instance per piece of tape: the connected components of the mask, where pieces closer than
+    ``merge_gap_px`` (small occluders between them) are one instance; its mask is its visible pixels."""
     import cv2
 
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
-    keep = [i for i in range(1, n) if stats[i, cv2.CC_STAT_AREA] >= 4]
+    from spinemocap_detectors._morphology import disc
+
+    binary = mask.astype(np.uint8)
+    grouping = binary if merge_gap_px <= 0 else cv2.dilate(binary, disc(merge_gap_px | 1))
+    n, labels, _, _ = cv2.connectedComponentsWithStats(grouping, connectivity=8)
+    labels = np.where(binary > 0, labels, 0)
+    keep = [i for i in range(1, n) if np.count_nonzero(labels == i) >= 4]
     if not keep:
         return {"boxes": torch.zeros((0, 4)), "labels": torch.zeros(0, dtype=torch.int64),
                 "masks": torch.zeros((0, *mask.shape), dtype=torch.uint8)}
-    boxes = [[stats[i, 0], stats[i, 1], stats[i, 0] + stats[i, 2], stats[i, 1] + stats[i, 3]] for i in keep]
     masks = np.stack([labels == i for i in keep]).astype(np.uint8)
+    boxes = []
+    for m in masks:
+        x, y, w, h = cv2.boundingRect(m)
+        boxes.append([x, y, x + w, y + h])
     return {"boxes": torch.tensor(boxes, dtype=torch.float32), "labels": torch.ones(len(keep), dtype=torch.int64),
             "masks": torch.from_numpy(masks)}
 
@@ -196,7 +207,7 @@ def train_maskrcnn(train: Sequence[MaskSample], val: Sequence[MaskSample], out: 
             for sample in batch:
                 image, mask = _augment(sample.image, sample.mask, rng)
                 images.append(torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1).to(device))
-                targets.append({k: v.to(device) for k, v in _target(mask).items()})
+                targets.append({k: v.to(device) for k, v in _target(mask, options.merge_gap_px).items()})
             loss_parts = model(images, targets)
             loss = sum(loss_parts.values())
             optimiser.zero_grad()
