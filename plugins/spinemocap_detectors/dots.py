@@ -46,6 +46,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from spinemocap.types import Dots2D
+from spinemocap_detectors._dot_arcs import ArcHoles, find_arc_holes, reference_shapes
 from spinemocap_detectors._morphology import disc
 from spinemocap_detectors.classical import check_image
 
@@ -74,7 +75,7 @@ class CentroidDotDetector:
 
     def __init__(self, *, threshold: float = 0.5, min_area_px: float = 3.0, max_area_px: float = 5000.0,
                  window_px: int = 2, min_score: float = 0.65, min_contrast: float = 12.0,
-                 min_arc: float = 0.6, split: bool = True) -> None:
+                 min_arc: float = 0.6, split: bool = True, arcs: bool = True, keep_fitted: bool = False) -> None:
         self.threshold = float(threshold)
         self.min_area_px = float(min_area_px)
         self.max_area_px = float(max_area_px)
@@ -83,6 +84,11 @@ class CentroidDotDetector:
         self.min_contrast = float(min_contrast)
         self.min_arc = float(min_arc)
         self.split = bool(split)
+        self.arcs = bool(arcs)
+        self.keep_fitted = bool(keep_fitted)
+        self.arc_margin_px = 16
+        self.arc_min = 0.56
+        self.fill_px = 600
 
     def detect(self, image: NDArray[np.uint8], mask: NDArray[np.bool_]) -> Dots2D:
         """Holes inside ``mask (H, W)`` of ``image (H, W, 3)`` RGB uint8 → :class:`Dots2D`."""
@@ -93,7 +99,7 @@ class CentroidDotDetector:
         x, y, w, h = cv2.boundingRect(mask_u8)
         if w == 0 or h == 0:
             return Dots2D.empty()
-        pad = self.window_px + 2
+        pad = self.window_px + 2 + (self.arc_margin_px if self.arcs else 0)
         x0, y0 = max(0, x - pad), max(0, y - pad)
         x1, y1 = min(image.shape[1], x + w + pad), min(image.shape[0], y + h + pad)
         dots = self._detect_roi(image[y0:y1, x0:x1], np.ascontiguousarray(mask_u8[y0:y1, x0:x1]))
@@ -103,6 +109,8 @@ class CentroidDotDetector:
 
     def _detect_roi(self, roi_u8: NDArray[np.uint8], mask: NDArray[np.uint8]) -> Dots2D:
         roi = roi_u8.astype(np.float32)  # (h, w, 3)
+        if self.fill_px > 0:
+            mask = _fill_enclosed(mask, self.fill_px)
         inside = mask > 0
         tape_pixels = roi[inside]
         t0 = np.median(tape_pixels[::2], axis=0)
@@ -213,8 +221,74 @@ class CentroidDotDetector:
             np.where(partial_ok, 0.5 + 0.4 * partial_q, 0.0),
         )
         good = score >= self.min_score
-        del cxx, cyy, cxy
-        return Dots2D(centres[good], 2.0 * np.sqrt(area_px[good] / np.pi), score[good])
+        if not self.arcs:
+            return Dots2D(centres[good], 2.0 * np.sqrt(area_px[good] / np.pi), score[good])
+        accepted = good & whole
+        if not self.keep_fitted:
+            good = accepted
+        ids = np.flatnonzero(accepted)  # 0-based blob index of each reference hole
+        if len(ids) < 1:
+            return Dots2D(centres[good], 2.0 * np.sqrt(area_px[good] / np.pi), score[good])
+        ref_of_label = np.full(n_blobs, -1, dtype=np.int64)
+        ref_of_label[ids + 1] = np.arange(len(ids))
+        ref_centres = centres[ids]
+        moments = np.stack([cxx, cyy, cxy], axis=1)[1:][ids]
+        edge_ref = ref_of_label[edge_label]
+        shapes = reference_shapes(ref_centres, moments, edge_xy, edge_ref)
+        edge_count = float(np.median(np.bincount(edge_ref[edge_ref >= 0], minlength=len(ids))))
+        exclude = (ref_of_label[window] >= 0) & (window > 0)
+        tape_zone = cv2.dilate(mask, np.ones((3, 3), np.uint8)) > 0
+        arcs = find_arc_holes(alpha.astype(np.float32), roi, tape_zone, exclude, ref_centres, shapes,
+                              s_b[1:][ids], edge_count, t0.astype(np.float64))
+        self._last_arcs = arcs
+        arc_score = self._score_arcs(arcs, edge_count)
+        new = arc_score >= self.min_score
+        if new.any():  # not a hole already found (whole, or fitted by the blob's own outline)
+            found = centres[good]
+            radius = np.sqrt(arcs.area_px / np.pi)
+            if len(found):
+                near = np.min(np.sum((arcs.centres_px[:, None] - found[None]) ** 2, axis=2), axis=1)
+                new &= near > (0.8 * radius) ** 2
+        return Dots2D(np.concatenate([centres[good], arcs.centres_px[new]]),
+                      np.concatenate([2.0 * np.sqrt(area_px[good] / np.pi), 2.0 * np.sqrt(arcs.area_px[new] / np.pi)]),
+                      np.concatenate([score[good], arc_score[new]]))
+
+    def _score_arcs(self, arcs: ArcHoles, edge_count: float) -> FloatArray:
+        """Score of each arc-fitted hole, 0 for those that fail a test."""
+        # most of the outline borders tape: the centre is seen (a convex occluder hides more than
+        # half of the outline before it reaches the centre)
+        most = ((arcs.arc >= self.arc_min) & (arcs.residual_px <= 0.35) & (arcs.tape_inside <= 0.1)
+                & (arcs.centre_alpha >= 0.5) & (arcs.skin_inside >= 0.4) & (arcs.sharpness >= 0.8)
+                & (np.abs(arcs.scale - 1.0) <= 0.12))
+        # a shorter arc (an occluder as bright as skin borders the rest of the hole): only a clean,
+        # sharp, hole-sized arc around flat hole-coloured skin
+        part = ((arcs.arc >= 0.3) & (arcs.residual_px <= 0.25) & (arcs.tape_inside <= 0.05)
+                & (arcs.skin_inside >= 0.9) & (arcs.spread <= 0.12) & (arcs.sharpness >= 0.9)
+                & (arcs.scale >= 0.9) & (arcs.scale <= 1.17) & (arcs.n_inliers >= max(10.0, 0.25 * edge_count)))
+        fit = np.clip(1.0 - arcs.residual_px / 0.5, 0.0, 1.0)
+        score = np.where(most | part, 0.65 + 0.25 * np.clip((arcs.arc - 0.3) / 0.5, 0.0, 1.0) * fit, 0.0)
+        order = np.argsort(-score, kind="stable")  # one fit per hole: the best of fits closer than a radius
+        radius2 = arcs.area_px / np.pi
+        for i, a in enumerate(order.tolist()):
+            if score[a] == 0:
+                break
+            for b in order[i + 1:].tolist():
+                if np.sum((arcs.centres_px[a] - arcs.centres_px[b]) ** 2) < radius2[a]:
+                    score[b] = 0.0
+        return score
+
+
+def _fill_enclosed(mask: NDArray[np.uint8], max_area_px: float) -> NDArray[np.uint8]:
+    """``mask`` with the regions it encloses (4-connected, not touching the border) of at most
+    ``max_area_px`` pixels filled: whole holes that the tape mask left out."""
+    _, labels, stats, _ = cv2.connectedComponentsWithStats((mask == 0).view(np.uint8), connectivity=4)
+    h, w = mask.shape
+    x, y, bw, bh, area = (stats[:, i] for i in range(5))
+    enclosed = (area <= max_area_px) & (x > 0) & (y > 0) & (x + bw < w) & (y + bh < h)
+    enclosed[0] = False  # label 0 is the mask itself
+    if not enclosed.any():
+        return mask
+    return np.where(enclosed[labels], np.uint8(1), mask).astype(np.uint8)
 
 
 def _split_necks(n: int, labels: NDArray[np.int32], stats: NDArray[np.int32],
