@@ -1,7 +1,9 @@
 """2D detection benchmark on rendered synthetic captures (``paper`` preset, 2448×1600).
 
 Prints, per capture and detector configuration: dot recall / precision against the visible
-ground-truth holes (match radius 2 px), centre error against the projected hole centre (median,
+ground-truth holes (match radius 2 px; hits on oblique holes and on holes whose centre pixel an
+occluder hides are neither required nor false — :func:`ignorable`; the strict precision is
+printed too), centre error against the projected hole centre (median,
 p95), tape-mask IoU, and time per image on one core (``cv2.setNumThreads(1)``; CPU time of
 this process and wall time). Then the centroid bias (:func:`spinemocap.stages.detect.hole_centroid_offset_px`)
 predicted from the ground-truth geometry against the measured offsets, and — with
@@ -62,9 +64,29 @@ def run(session: Path, tape, dots, truth: GroundTruth) -> tuple[Detection2DRepor
             wall += time.perf_counter() - w0
             n_images += len(images)
             masks.append([truth.tape_mask(c, f) for c in range(len(images))])
-    candidates = truth.in_image & truth.unoccluded & ~truth.facing
-    report = evaluate_frames(frames, truth.projected_px, truth.visible, candidates=candidates, truth_masks=masks)
+    report = evaluate_frames(frames, truth.projected_px, truth.visible, candidates=ignorable(truth), truth_masks=masks)
     return report, 1e3 * cpu / n_images, 1e3 * wall / n_images, frames
+
+
+def ignorable(truth: GroundTruth, *, strict: bool = False) -> np.ndarray:
+    """Holes (T, D, C) a detection may hit without being a false positive or a required hole.
+
+    Oblique holes (centre seen, facing beyond the ground truth's angle), and — unless ``strict`` —
+    holes facing the camera whose centre pixel an occluder hides: a hole whose outline is mostly
+    seen is measured at its true centre by the arc fit (a ball lying in the middle of a hole);
+    recall does not ask for them, precision should not punish them.
+    """
+    oblique = truth.in_image & truth.unoccluded & ~truth.facing
+    return oblique if strict else oblique | (truth.in_image & truth.facing & ~truth.unoccluded)
+
+
+def strict_row(name: str, frames: list, truth: GroundTruth) -> str:
+    """Precision when hits on holes with a hidden centre count as false positives."""
+    r = evaluate_frames(frames, truth.projected_px, truth.visible, candidates=ignorable(truth, strict=True))
+    loose = evaluate_frames(frames, truth.projected_px, truth.visible, candidates=ignorable(truth))
+    hidden = loose.n_ignored - r.n_ignored
+    return (f"| {name} | {r.n_true_positive} | {hidden} | {loose.n_false_positive} | {100 * loose.precision:.2f} | "
+            f"{100 * r.precision:.2f} |")
 
 
 def threshold_rows(name: str, frames: list, truth: GroundTruth, thresholds: tuple[float, ...]) -> list[str]:
@@ -72,14 +94,14 @@ def threshold_rows(name: str, frames: list, truth: GroundTruth, thresholds: tupl
     from spinemocap.types import Dots2D, FrameDetections
 
     lines = []
-    candidates = truth.in_image & truth.unoccluded & ~truth.facing
     for threshold in thresholds:
         kept = [FrameDetections(tuple(Dots2D(d.centres_px[d.score >= threshold], d.diameter_px[d.score >= threshold],
                                              d.score[d.score >= threshold]) for d in fd.dots), fd.masks)
                 for fd in frames]
-        r = evaluate_frames(kept, truth.projected_px, truth.visible, candidates=candidates)
+        r = evaluate_frames(kept, truth.projected_px, truth.visible, candidates=ignorable(truth))
+        strict = evaluate_frames(kept, truth.projected_px, truth.visible, candidates=ignorable(truth, strict=True))
         lines.append(f"| {name} | {threshold:.2f} | {100 * r.recall:.2f} | {100 * r.precision:.2f} | "
-                     f"{r.median_error_px:.3f} | {r.p95_error_px:.3f} |")
+                     f"{100 * strict.precision:.2f} | {r.median_error_px:.3f} | {r.p95_error_px:.3f} |")
     return lines
 
 
@@ -252,6 +274,7 @@ def main() -> None:
     clean_frames = None
     curves: list[str] = []
     by_share: list[str] = []
+    strict_rows: list[str] = []
     for name, session in sessions.items():
         truth = load_ground_truth(session)
         configs: dict[str, ClassicalTapeDetector] = {"per-image clustering": ClassicalTapeDetector()}
@@ -269,17 +292,27 @@ def main() -> None:
             if name == "clean" and config.startswith("learned from 3"):
                 clean_frames = frames
             if config.startswith("learned from another"):
+                if name != "clean":  # the detector that keeps fits of holes whose centre is hidden
+                    kept, cpu_k, wall_k, kept_frames = run(session, tape, CentroidDotDetector(keep_hidden=True), truth)
+                    print(row(name, config + ", hidden centres kept", kept, cpu_k, wall_k))
+                    strict_rows.append(strict_row(name + " (hidden centres kept)", kept_frames, truth))
                 *_, low_frames = run(session, tape, CentroidDotDetector(min_score=0.3), truth)
                 curves += threshold_rows(name, low_frames, truth, (0.3, 0.5, 0.65, 0.8))
                 by_share += recall_by_visibility(name, session, frames, truth)
+                strict_rows.append(strict_row(name, frames, truth))
     if curves:
-        print("\n| capture | min_score | recall % | precision % | median px | p95 px |")
-        print("|---|---|---|---|---|---|")
+        print("\n| capture | min_score | recall % | precision % | precision % (strict) | median px | p95 px |")
+        print("|---|---|---|---|---|---|---|")
         print("\n".join(curves))
     if by_share:
         print("\n| capture | visible holes (centre seen), by share of the hole seen | holes | recall % |")
         print("|---|---|---|---|")
         print("\n".join(by_share))
+    if strict_rows:
+        print("\n| capture | true positives | hits on holes with a hidden centre | false positives | "
+              "precision % | precision % (strict: those hits count as false) |")
+        print("|---|---|---|---|---|---|")
+        print("\n".join(strict_rows))
     if clean_frames is not None:
         print()
         truth = load_ground_truth(sessions["clean"])

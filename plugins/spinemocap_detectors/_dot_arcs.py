@@ -61,6 +61,8 @@ class ArcHoles:
     scale_residual_px : (Q,) RMS distance of that fit
     spread : (Q,) standard deviation of the coverage of the interior samples
     sharpness : (Q,) median coverage slope of the inliers over that of the whole holes' edges
+    centre_step : (Q,) colour difference between the centre (mean of its 3×3 pixels) and
+        the skin just inside the seen arc (0.6 of the way from the centre to it), over |hole − tape|
     """
 
     centres_px: FloatArray
@@ -75,6 +77,7 @@ class ArcHoles:
     scale_residual_px: FloatArray
     spread: FloatArray
     sharpness: FloatArray
+    centre_step: FloatArray
 
     def __len__(self) -> int:
         return len(self.centres_px)
@@ -82,7 +85,7 @@ class ArcHoles:
 
 def _empty() -> ArcHoles:
     z = np.zeros(0)
-    return ArcHoles(np.zeros((0, 2)), z, z, z, z, z, z, z, z, z, z, z)
+    return ArcHoles(np.zeros((0, 2)), z, z, z, z, z, z, z, z, z, z, z, z)
 
 
 def edge_points(alpha: NDArray[np.float32], tape: BoolArray,
@@ -260,5 +263,15 @@ def find_arc_holes(alpha: NDArray[np.float32], colours: NDArray[np.float32], tap
     contrast = np.maximum(np.linalg.norm(skin - tape_colour, axis=1), 1.0)[:, None]  # (Q, 1)
     tape_inside = np.mean(np.linalg.norm(c_s - tape_colour, axis=2) < colour_tol * contrast, axis=1)
     skin_inside = np.mean(np.linalg.norm(c_s - skin[:, None], axis=2) < colour_tol * contrast, axis=1)
+    # the colour just inside the seen arc against the colour around the centre
+    inner = centres[qi[inlier]] + 0.6 * (pts[pi[inlier]] - centres[qi[inlier]])
+    ix2 = np.clip(np.rint(inner[:, 0]).astype(np.int64), 0, w - 1)
+    iy2 = np.clip(np.rint(inner[:, 1]).astype(np.int64), 0, h - 1)
+    near_arc = np.stack([np.bincount(qi[inlier], weights=colours[iy2, ix2, k].astype(np.float64), minlength=q)
+                         for k in range(3)], axis=1) / np.maximum(n_in, 1)[:, None]
+    cx = np.clip(np.rint(centres[:, 0]).astype(np.int64)[:, None] + [-1, 0, 1], 0, w - 1)  # (Q, 3)
+    cy = np.clip(np.rint(centres[:, 1]).astype(np.int64)[:, None] + [-1, 0, 1], 0, h - 1)
+    centre_colour = colours[cy[:, :, None], cx[:, None, :]].reshape(q, 9, 3).astype(np.float64).mean(axis=1)
+    centre_step = np.linalg.norm(centre_colour - near_arc, axis=1) / contrast[:, 0]
     return ArcHoles(centres, np.pi * np.sqrt(np.linalg.det(mq)), arc, residual, n_in, tape_inside,
-                    skin_inside, a_s[:, 0].astype(np.float64), free_scale, free_residual, spread, sharp)
+                    skin_inside, a_s[:, 0].astype(np.float64), free_scale, free_residual, spread, sharp, centre_step)

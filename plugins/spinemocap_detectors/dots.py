@@ -75,7 +75,8 @@ class CentroidDotDetector:
 
     def __init__(self, *, threshold: float = 0.5, min_area_px: float = 3.0, max_area_px: float = 5000.0,
                  window_px: int = 2, min_score: float = 0.65, min_contrast: float = 12.0,
-                 min_arc: float = 0.6, split: bool = True, arcs: bool = True, keep_fitted: bool = False) -> None:
+                 min_arc: float = 0.6, split: bool = True, arcs: bool = True, keep_fitted: bool = False,
+                 keep_hidden: bool = False) -> None:
         self.threshold = float(threshold)
         self.min_area_px = float(min_area_px)
         self.max_area_px = float(max_area_px)
@@ -86,6 +87,7 @@ class CentroidDotDetector:
         self.split = bool(split)
         self.arcs = bool(arcs)
         self.keep_fitted = bool(keep_fitted)
+        self.keep_hidden = bool(keep_hidden)
         self.arc_margin_px = 16
         self.arc_min = 0.56
         self.fill_px = 600
@@ -265,8 +267,11 @@ class CentroidDotDetector:
         part = ((arcs.arc >= 0.3) & (arcs.residual_px <= 0.25) & (arcs.tape_inside <= 0.05)
                 & (arcs.skin_inside >= 0.9) & (arcs.spread <= 0.12) & (arcs.sharpness >= 0.9)
                 & (arcs.scale >= 0.9) & (arcs.scale <= 1.17) & (arcs.n_inliers >= max(10.0, 0.25 * edge_count)))
+        # the centre shows the same skin as the seen part of the hole, not an occluder lying over it
+        # (unless hits on hidden centres are wanted: the fit finds their true centre all the same)
+        same = self.keep_hidden | (arcs.centre_step <= np.where(most, 0.12, 0.08))
         fit = np.clip(1.0 - arcs.residual_px / 0.5, 0.0, 1.0)
-        score = np.where(most | part, 0.65 + 0.25 * np.clip((arcs.arc - 0.3) / 0.5, 0.0, 1.0) * fit, 0.0)
+        score = np.where((most | part) & same, 0.65 + 0.25 * np.clip((arcs.arc - 0.3) / 0.5, 0.0, 1.0) * fit, 0.0)
         order = np.argsort(-score, kind="stable")  # one fit per hole: the best of fits closer than a radius
         radius2 = arcs.area_px / np.pi
         for i, a in enumerate(order.tolist()):
