@@ -27,14 +27,26 @@ Inside the mask's bounding box (full resolution):
    its edge is ≤ ``L = max(0.12, 2.5 × the image's median spread)`` for 1, falling to 0 at
    ``L + 0.06`` — a hole shows flat skin, a skin-coloured ball lying on the tape is shaded;
    ``solidity`` — blob area over its convex hull's (notched fragments).
-7. **Partly hidden holes.** A blob that is not whole but has edge points in at least ``min_arc``
-   of the sectors (0.6: about 216°, so its centre is visible): its centre is that of an ellipse
-   fitted (``cv2.fitEllipseDirect``) to its edge points — which exist only against tape, since
-   pixels outside the mask (an occluder) belong to no window. It scores
-   ``0.5 + 0.4 · size · colour · fit`` (at most 0.9: less certain than a whole hole) if its
-   ellipse's area is within 0.6–1/0.6 of its neighbours' (size ≥ 0.25) and the fit's RMS radial
-   residual is below 0.375 px (``fit = 1 − residual/0.5`` ≥ 0.25); fragments of holes whose centre
-   is hidden fail these and score 0.
+7. **Partly hidden holes** (``arcs``, the default). A hole that an occluder cuts is a bay of
+   skin-coloured pixels running into the occluder (often not even inside the tape mask, and
+   merged with the occluder in one component), so the whole holes accepted in steps 1–6 become
+   references instead: their ellipses (second moments scaled to their ½-crossings) and colours.
+   The ½-crossings of ``α`` that border tape, outside those holes' windows, vote for the centre of
+   a reference-shaped ellipse (:mod:`._dot_arcs`: Hough votes, Gauss–Newton on the centre with the
+   shape fixed). A fit is a hole if its edge is sharp (≥ 0.8 of the whole holes' edge slope: a
+   falling ball's outline is motion-blurred), hole-sized (a free-scale fit within ±12 %), close
+   (RMS ≤ 0.35 px), tape-free inside, and either ≥ 9 of 16 sectors of its outline border tape
+   (more than half: the centre is seen) with ≥ 40 % of its interior hole-coloured, or — a
+   shorter arc (≥ 5 sectors), where a skin-bright occluder borders the rest — a very clean one
+   (RMS ≤ 0.25 px, ≥ 90 % of the interior hole-coloured and flat, ≥ 0.9 sharpness, enough
+   points). Unless ``keep_hidden``, its centre must also show the skin seen just inside the arc
+   (colour step ≤ 0.12 of |S − T|, ≤ 0.08 for the short arcs): an occluder lying over the centre
+   is rejected, although the fit finds that centre all the same. It scores
+   ``0.65 + 0.25 · clip((arc − 0.3)/0.5) · (1 − RMS/0.5)`` (0.65…0.9: less certain than a whole
+   hole). Regions the mask encloses (≤ ``fill_px``) are added to it first: whole holes that the
+   tape mask left out. The previous treatment — a free ellipse fit to a non-whole blob's own
+   edge, scored ``0.5 + 0.4 · size · colour · fit`` — runs with ``arcs=False`` (or
+   ``keep_fitted=True``); its centres are biased when the blob merges with an occluder.
 
 Blobs scoring below ``min_score`` are dropped.
 """
@@ -67,16 +79,22 @@ class CentroidDotDetector:
     window_px : margin around each blob for the centroid and its ring
     min_score : blobs scoring lower are dropped
     min_contrast : smallest |S − T| (RGB units) for the mask to contain holes at all
-    min_arc : a hole not surrounded by tape is fitted if at least this share of its outline
-        borders tape (0.6: 216°, so its centre is visible); below, it is dropped
+    min_arc : (only with ``arcs=False`` or ``keep_fitted``) a blob not surrounded by tape is
+        fitted with a free ellipse if at least this share of its outline borders tape
     split : split blobs larger than 1.5 typical holes at their necks (a hole merged with its
         neighbour at an oblique view, or with a skin-coloured occluder lying on the tape)
+    arcs : find partly hidden holes by reference-shaped ellipse fits to their tape-bordered arcs
+    keep_fitted : also keep the free-ellipse fits of non-whole blobs (the detector before ``arcs``)
+    keep_hidden : keep arc fits whose centre an occluder covers (their centre is still the hole's;
+        the benchmark's strict precision counts them as false positives)
+    arc_min : share of the outline's 16 sectors bordering tape for a fit to count as centre-seen
+    fill_px : regions up to this area that the mask encloses are added to it
     """
 
     def __init__(self, *, threshold: float = 0.5, min_area_px: float = 3.0, max_area_px: float = 5000.0,
                  window_px: int = 2, min_score: float = 0.65, min_contrast: float = 12.0,
                  min_arc: float = 0.6, split: bool = True, arcs: bool = True, keep_fitted: bool = False,
-                 keep_hidden: bool = False) -> None:
+                 keep_hidden: bool = False, arc_min: float = 0.56, fill_px: float = 600.0) -> None:
         self.threshold = float(threshold)
         self.min_area_px = float(min_area_px)
         self.max_area_px = float(max_area_px)
@@ -88,9 +106,9 @@ class CentroidDotDetector:
         self.arcs = bool(arcs)
         self.keep_fitted = bool(keep_fitted)
         self.keep_hidden = bool(keep_hidden)
-        self.arc_margin_px = 16
-        self.arc_min = 0.56
-        self.fill_px = 600
+        self.arc_min = float(arc_min)
+        self.fill_px = float(fill_px)
+        self.arc_margin_px = 16  # ROI margin: centres of holes cut off by the mask's edge
 
     def detect(self, image: NDArray[np.uint8], mask: NDArray[np.bool_]) -> Dots2D:
         """Holes inside ``mask (H, W)`` of ``image (H, W, 3)`` RGB uint8 → :class:`Dots2D`."""
@@ -242,7 +260,6 @@ class CentroidDotDetector:
         tape_zone = cv2.dilate(mask, np.ones((3, 3), np.uint8)) > 0
         arcs = find_arc_holes(alpha.astype(np.float32), roi, tape_zone, exclude, ref_centres, shapes,
                               s_b[1:][ids], edge_count, t0.astype(np.float64))
-        self._last_arcs = arcs
         arc_score = self._score_arcs(arcs, edge_count)
         new = arc_score >= self.min_score
         if new.any():  # not a hole already found (whole, or fitted by the blob's own outline)
