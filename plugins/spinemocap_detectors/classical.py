@@ -30,12 +30,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial import cKDTree
 
 from spinemocap.errors import InputError
 from spinemocap_detectors._morphology import disc, enclosed_holes, fill_holes, hole_labels, u8
 from spinemocap_detectors.colour import (
     ColourLut,
     fit_histogram_lut,
+    lab_features,
     load_colour_lut,
     palette_clusters,
     rgb_index,
@@ -62,12 +64,23 @@ class Perforations:
     stats : (n, 5) OpenCV component stats (left, top, width, height, area)
     count : (n,) perforations enclosed by each component
     hole_area : (n,) their total area, px
+    parent : (K,) the component enclosing each hole of the size range (perforation or not)
+    perforation : (K,) whether the hole's colour differs enough from its ring (a perforation)
+    hole_px : (K,) hole areas, px
+    inside, around : (K, 3) mean RGB of each hole and of the 1-px ring around it
+    centre : (K, 2) hole centroids (x, y), px
     """
 
     components: NDArray[np.int32]
     stats: NDArray[np.int32]
     count: NDArray[np.int64]
     hole_area: NDArray[np.float64]
+    parent: NDArray[np.int64]
+    perforation: NDArray[np.bool_]
+    hole_px: NDArray[np.int32]
+    inside: NDArray[np.float64]
+    around: NDArray[np.float64]
+    centre: NDArray[np.float64]
 
     @property
     def area(self) -> NDArray[np.int32]:
@@ -90,12 +103,12 @@ def find_perforations(binary: NDArray[np.uint8], colours: Image, *, min_hole_px:
     """
     labels, areas = holes if holes is not None else hole_labels(binary, min_area_px=min_hole_px,
                                                                 max_area_px=max_hole_px)
-    holes_img = labels
-    good = _ring_contrast(holes_img, len(areas), colours) >= contrast if len(areas) else np.zeros(0, bool)
+    inside, around, centre = _hole_colours(labels, len(areas), colours)
+    good = np.linalg.norm(inside - around, axis=1) >= contrast
     if group is None:
-        group = binary | (holes_img > 0).view(np.uint8)
+        group = binary | (labels > 0).view(np.uint8)
     n, comp, stats, _ = cv2.connectedComponentsWithStats(group, connectivity=8)
-    hole_ids = holes_img.ravel()
+    hole_ids = labels.ravel()
     pick = hole_ids > 0
     parent = np.zeros(len(areas) + 1, dtype=np.int64)
     parent[hole_ids[pick]] = comp.ravel()[pick]  # all pixels of a hole share one enclosing component
@@ -103,7 +116,63 @@ def find_perforations(binary: NDArray[np.uint8], colours: Image, *, min_hole_px:
     hole_area = np.bincount(parent[1:][good], weights=areas[good].astype(np.float64), minlength=n)[:n].astype(float)
     count[0] = 0
     hole_area[0] = 0.0
-    return Perforations(np.asarray(comp, np.int32), np.asarray(stats, np.int32), count, hole_area)
+    return Perforations(np.asarray(comp, np.int32), np.asarray(stats, np.int32), count, hole_area, parent[1:], good,
+                        areas, inside, around, centre)
+
+
+@dataclass(frozen=True, slots=True)
+class LatticeEvidence:
+    """How much one component looks like perforated tape (:func:`lattice_evidence`).
+
+    holes : consistent perforations with a consistent neighbour within the lattice distance
+    density : their total area over the component's area (holes included)
+    surround : distance of the holes' median colour to the colour around the component, over the
+        holes' contrast to the component (< 0.5: the holes look like the surroundings)
+    """
+
+    holes: int
+    density: float
+    surround: float
+
+
+def lattice_evidence(perf: Perforations, index: int, colours: Image, *, lattice_ratio: float,
+                     colour_tolerance: float) -> LatticeEvidence:
+    """Perforation-lattice evidence of component ``index`` of ``perf`` (``colours``: the image it came from).
+
+    A tape's perforations are holes of one size showing one colour — the skin under the tape,
+    the same as around it — arranged in a lattice; gaps between occluders or shading on them vary
+    in size and content and lie scattered. Of the component's perforations, those *consistent*
+    with the median one — area within ½…2× its area ``a``, mean colour within
+    ``colour_tolerance`` × the median hole-to-ring contrast of the median hole colour — and with a
+    consistent neighbour within ``lattice_ratio`` · √a (centroids) are counted.
+    """
+    sel = np.flatnonzero((perf.parent == index) & perf.perforation)
+    if len(sel) < 2:
+        return LatticeEvidence(0, 0.0, np.inf)
+    area = perf.hole_px[sel].astype(np.float64)
+    a_med = float(np.median(area))
+    inside = perf.inside[sel]
+    hole_rgb = np.median(inside, axis=0)
+    contrast = float(np.linalg.norm(hole_rgb - np.median(perf.around[sel], axis=0)))
+    consistent = ((area >= 0.5 * a_med) & (area <= 2.0 * a_med)
+                  & (np.linalg.norm(inside - hole_rgb, axis=1) <= colour_tolerance * contrast))
+    points = perf.centre[sel][consistent]
+    if len(points) < 2:
+        return LatticeEvidence(0, 0.0, np.inf)
+    distance, _ = cKDTree(points).query(points, k=2)
+    in_lattice = distance[:, 1] <= lattice_ratio * np.sqrt(a_med)
+    density = float(area[consistent][in_lattice].sum()) / max(int(perf.area[index]), 1)
+    x0, y0 = perf.stats[index, cv2.CC_STAT_LEFT], perf.stats[index, cv2.CC_STAT_TOP]
+    x1, y1 = x0 + perf.stats[index, cv2.CC_STAT_WIDTH], y0 + perf.stats[index, cv2.CC_STAT_HEIGHT]
+    h, w = perf.components.shape
+    rows, cols = slice(max(0, y0 - 3), min(h, y1 + 3)), slice(max(0, x0 - 3), min(w, x1 + 3))
+    inner = (perf.components[rows, cols] == index).view(np.uint8)
+    ring = u8(cv2.dilate(inner, disc(5))) & (1 - inner)
+    surround = np.inf
+    if ring.any():
+        outside_rgb = np.median(colours[rows, cols][ring > 0], axis=0)
+        surround = float(np.linalg.norm(hole_rgb - outside_rgb)) / max(contrast, 1.0)
+    return LatticeEvidence(int(np.count_nonzero(in_lattice)), density, surround)
 
 
 class ClassicalTapeDetector:
@@ -129,6 +198,13 @@ class ClassicalTapeDetector:
     min_auto_holes : without a colour model, the tape's cluster must have this many perforations
     merge_distance : without a colour model, pairs of colour clusters closer than this (Lab,
         lightness weighted) are also tried as the tape's colour
+    lattice_ratio, colour_tolerance : without a colour model, what makes perforations a lattice
+        of consistent holes (:func:`lattice_evidence`)
+    min_lattice_density : without a colour model, the tape's cluster must have a component whose
+        lattice perforations cover at least this share of it (the kinesio tape: 0.18; skin with
+        round occluders in front of it, whose shading leaves hole-like patches: ≤ 0.04)
+    max_surround : … and whose holes look like its surroundings (:class:`LatticeEvidence`
+        ``surround`` at most this)
     """
 
     def __init__(self, *, weights: str | Path | None = None, colour: ColourLut | None = None,
@@ -136,7 +212,8 @@ class ClassicalTapeDetector:
                  max_tape_frac: float = 0.3, rel_area: float = 0.02, min_holes: int | None = None,
                  min_hole_px: float = 5.0, hole_contrast: float = 15.0,
                  density_range: tuple[float, float] = (0.02, 0.6), min_auto_holes: int = 3,
-                 merge_distance: float = 20.0) -> None:
+                 merge_distance: float = 20.0, lattice_ratio: float = 3.0, colour_tolerance: float = 0.4,
+                 min_lattice_density: float = 0.05, max_surround: float = 0.5) -> None:
         if weights is not None and colour is not None:
             raise ValueError("give weights or colour, not both")
         if scale is not None and scale < 1:
@@ -153,13 +230,19 @@ class ClassicalTapeDetector:
         self.density_range = (float(density_range[0]), float(density_range[1]))
         self.min_auto_holes = int(min_auto_holes)
         self.merge_distance = float(merge_distance)
+        self.lattice_ratio = float(lattice_ratio)
+        self.colour_tolerance = float(colour_tolerance)
+        self.min_lattice_density = float(min_lattice_density)
+        self.max_surround = float(max_surround)
 
     def _options(self) -> dict[str, object]:
         return {"scale": self.scale, "n_clusters": self.n_clusters, "min_area_frac": self.min_area_frac,
                 "max_tape_frac": self.max_tape_frac, "rel_area": self.rel_area, "min_holes": self.min_holes,
                 "min_hole_px": self.min_hole_px, "hole_contrast": self.hole_contrast,
                 "density_range": self.density_range, "min_auto_holes": self.min_auto_holes,
-                "merge_distance": self.merge_distance}
+                "merge_distance": self.merge_distance, "lattice_ratio": self.lattice_ratio,
+                "colour_tolerance": self.colour_tolerance, "min_lattice_density": self.min_lattice_density,
+                "max_surround": self.max_surround}
 
     # -- learning -------------------------------------------------------------------------------
     def with_colour(self, colour: ColourLut | None) -> ClassicalTapeDetector:
@@ -171,22 +254,58 @@ class ClassicalTapeDetector:
         return self.with_colour(fit_histogram_lut(images, masks, **options))  # type: ignore[arg-type]
 
     def learn(self, images: Sequence[Image], **options: float) -> ClassicalTapeDetector:
-        """A detector with a colour model learned without labels: per-image clustering finds the
-        masks of ``images`` (a few frames of every camera), then :meth:`fit` learns from them.
-        Raises ValueError if no image shows the tape."""
+        """A detector with a colour model learned without labels from ``images`` (a few frames of
+        every camera): per-image clustering finds their masks, :meth:`fit` learns from the best.
+
+        Only the images whose evidence is strongest are learned from: the masks' tape colours
+        (median Lab) are compared, each image is supported by the evidence (lattice holes,
+        :meth:`auto_evidence`) of the images of the same colour (within ``merge_distance``), and
+        of the best-supported colour the images with at least half the best evidence are fitted.
+        Raises ValueError if no image shows the tape, or if the learned colour covers more than
+        ``max_tape_frac`` of those images (not a tape).
+        """
+        return self._learn(images, **options)[0]
+
+    def _learn(self, images: Sequence[Image], **options: float) -> tuple[ClassicalTapeDetector, list[int], list[Mask]]:
+        """:meth:`learn`, also returning the indices of the images learned from and their masks."""
         auto = self.with_colour(None)
-        masks = [auto.detect(image) for image in images]
-        if not any(mask.any() for mask in masks):
+        found = [auto.detect_with_evidence(image) for image in images]
+        evidence = np.array([score for _, score in found], dtype=np.float64)
+        if not evidence.any():
             raise ValueError("the tape was found in none of the images")
-        return self.fit(images, masks, **options)
+        shown = np.flatnonzero(evidence > 0)
+        colour = lab_features(np.stack([np.median(np.asarray(images[i])[found[i][0]][::7], axis=0)
+                                        for i in shown.tolist()]).astype(np.uint8))
+        same = np.linalg.norm(colour[:, None] - colour[None], axis=2) < self.merge_distance  # (S, S)
+        ref = int(np.argmax(same.astype(np.float64) @ evidence[shown]))
+        agree = shown[same[ref]]
+        picks: list[int] = agree[evidence[agree] >= 0.5 * evidence[agree].max()].tolist()
+        learned = self.fit([images[i] for i in picks], [found[i][0] for i in picks], **options)
+        covered = learned._coverage([images[i] for i in picks])
+        if covered > self.max_tape_frac:
+            raise ValueError(f"the learned tape colour covers {100 * covered:.0f} % of the images: not a tape")
+        # one round of self-training: the learned colour finds the tape where clustering could not
+        # (small or hidden perforations); refit on every image where it finds perforated tape
+        masks = [learned.detect(image) for image in images]
+        seen = [i for i, mask in enumerate(masks) if mask.any()]
+        if len(seen) > len(picks):
+            refined = self.fit([images[i] for i in seen], [masks[i] for i in seen], **options)
+            if refined._coverage([images[i] for i in seen]) <= max(2.0 * covered, 1e-3):
+                return refined, seen, [masks[i] for i in seen]
+        return learned, picks, [found[i][0] for i in picks]
+
+    def _coverage(self, images: Sequence[Image]) -> float:
+        """Mean share of the pixels of ``images`` that the colour model calls tape (every 4th pixel)."""
+        assert self.colour is not None
+        return float(np.mean([self.colour.classify(np.asarray(image)[::4, ::4]).mean() for image in images]))
 
     def train(self, data: Sequence[Path], out: Path, *, max_frames: int | None = 10,
               load_progress: Callable[[str, int, int], None] | None = None, **_: object) -> TrainReport:
         """Learn a colour model from ``data`` and write it to ``out`` (for ``weights=``).
 
         Sources with masks (synthetic captures, COCO files: :mod:`.training_data`) train it
-        supervised; a plain session folder trains it without labels (:meth:`learn`) from up to
-        ``max_frames`` evenly spaced frames. Options of iterative trainers (epochs, …) do not apply.
+        supervised; a plain session folder trains it without labels (the images and masks
+        :meth:`learn` picks) from up to ``max_frames`` evenly spaced frames. Options of iterative trainers (epochs, …) do not apply.
         """
         from spinemocap.io.session import open_session
         from spinemocap_detectors.colour import save_colour_lut
@@ -197,15 +316,20 @@ class ClassicalTapeDetector:
         masks: list[Mask] = []
         for path in map(Path, data):
             if path.is_dir() and (path / "calibration.toml").is_file() and not (path / "ground_truth").is_dir():
+                session_images: list[Image] = []
                 with open_session(path) as sess:
                     n = sess.n_frames if max_frames is None else min(max_frames, sess.n_frames)
                     frames = sorted({round(f) for f in np.linspace(0, sess.n_frames - 1, n)})
                     for done, frame in enumerate(frames, start=1):
-                        for image in sess.read_frame(frame):
-                            images.append(image)
-                            masks.append(self.with_colour(None).detect(image))
+                        session_images.extend(sess.read_frame(frame))
                         if load_progress is not None:
                             load_progress(str(path), done, len(frames))
+                try:
+                    _learned, picks, found = self._learn(session_images)
+                except ValueError:  # no tape found in this session: it adds nothing
+                    continue
+                images.extend(session_images[i] for i in picks)
+                masks.extend(found)
             else:
                 for sample in load_samples([path], image_size=1224, max_frames=max_frames, progress=load_progress):
                     images.append(sample.image)
@@ -217,14 +341,22 @@ class ClassicalTapeDetector:
         return TrainReport(epochs_done=1, stopped_by_time=False, elapsed_s=time.perf_counter() - t0, weights=out)
 
     def auto_table(self, small: Image) -> NDArray[np.bool_] | None:
-        """The tape-colour table of one (reduced) image by clustering, or None if no cluster is tape-like.
+        """The tape-colour table of one (reduced) image by clustering, or None if no cluster is tape-like."""
+        return self.auto_evidence(small)[0]
+
+    def auto_evidence(self, small: Image) -> tuple[NDArray[np.bool_] | None, int]:
+        """The tape-colour table of one (reduced) image by clustering and its evidence (lattice holes).
 
         A component of a colour cluster is tape-like if it covers ``min_area_frac`` to
         ``max_tape_frac`` of the image and its perforations (2 px up to 0.1 % of the image) cover
-        ``density_range`` of it; the cluster with the most perforations in one tape-like component
-        (at least ``min_auto_holes``) is the tape. Shading or blur can split the tape's colour in
-        two clusters, so pairs of clusters closer than ``merge_distance`` (Lab, lightness
-        weighted) compete as well.
+        ``density_range`` of it. Its evidence is the number of perforations that form a lattice
+        of consistent holes (:func:`lattice_evidence`), provided they cover at least
+        ``min_lattice_density`` of it and look like its surroundings (``max_surround``); the
+        cluster with the most evidence in one component (at least ``min_auto_holes``) is the
+        tape. Shading or blur can split the tape's colour in two clusters, so pairs of clusters
+        closer than ``merge_distance`` (Lab, lightness weighted) compete as well.
+
+        Returns (None, 0) when no cluster has enough evidence.
         """
         labels, centres, _ = palette_clusters(small, self.n_clusters, bits=5)
         label_img = labels[rgb_index(small, 5)]
@@ -241,19 +373,23 @@ class ClassicalTapeDetector:
                 continue
             binary = np.isin(label_img, members).view(np.uint8) if len(members) > 1 else \
                 (label_img == members[0]).view(np.uint8)
-            x, y, w, h = cv2.boundingRect(binary)
-            crop = u8(cv2.copyMakeBorder(binary[y:y + h, x:x + w], 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0))
-            colours = u8(cv2.copyMakeBorder(small[y:y + h, x:x + w], 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0))
+            x, y, w, h = cv2.boundingRect(binary)  # and 4 px around it: the surroundings (lattice_evidence)
+            rows = slice(max(0, y - 4), min(label_img.shape[0], y + h + 4))
+            cols = slice(max(0, x - 4), min(label_img.shape[1], x + w + 4))
+            crop = u8(cv2.copyMakeBorder(binary[rows, cols], 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0))
+            colours = u8(cv2.copyMakeBorder(small[rows, cols], 1, 1, 1, 1, cv2.BORDER_REPLICATE))
             holes, areas = hole_labels(crop, min_area_px=2, max_area_px=max_hole)
             if len(areas) <= best_score:  # cannot win: skip the contrast and the grouping
                 continue
             perf = find_perforations(crop, colours, min_hole_px=2, max_hole_px=max_hole, contrast=self.hole_contrast,
                                      holes=(holes, areas))
-            tape_like = self._tape_like(perf, label_img.size)
-            score = int(perf.count[tape_like].max()) if tape_like.any() else 0
-            if score > best_score:
-                best, best_score = members, score
-        return None if best is None else np.isin(labels, best)
+            for index in np.flatnonzero(self._tape_like(perf, label_img.size) & (perf.count > best_score)):
+                evidence = lattice_evidence(perf, int(index), colours, lattice_ratio=self.lattice_ratio,
+                                            colour_tolerance=self.colour_tolerance)
+                if (evidence.holes > best_score and evidence.density >= self.min_lattice_density
+                        and evidence.surround <= self.max_surround):
+                    best, best_score = members, evidence.holes
+        return (None, 0) if best is None else (np.isin(labels, best), best_score)
 
     def _tape_like(self, perf: Perforations, n_pixels: int) -> NDArray[np.bool_]:
         area, density = perf.area, perf.density
@@ -266,18 +402,24 @@ class ClassicalTapeDetector:
     # -- detection ------------------------------------------------------------------------------
     def detect(self, image: NDArray[np.uint8]) -> Mask:
         """``image (H, W, 3)`` RGB uint8 → tape mask ``(H, W)`` bool (holes included)."""
+        return self.detect_with_evidence(image)[0]
+
+    def detect_with_evidence(self, image: NDArray[np.uint8]) -> tuple[Mask, int]:
+        """The tape mask of ``image`` and, without a colour model, the evidence for its colour
+        (:meth:`auto_evidence`; 0 when nothing was found, or with a colour model)."""
         image = check_image(image)
         h, w = image.shape[:2]
         out = np.zeros((h, w), dtype=bool)
         scale = self.scale if self.scale is not None else max(1, round(max(h, w) / 612))
         small_w, small_h = max(1, w // scale), max(1, h // scale)
         small = u8(cv2.resize(image, (small_w, small_h), interpolation=cv2.INTER_LINEAR)) if scale > 1 else image
+        evidence = 0
         if self.colour is not None:
             table, bits = self.colour.table, self.colour.bits
         else:
-            auto = self.auto_table(small)
+            auto, evidence = self.auto_evidence(small)
             if auto is None:
-                return out
+                return out, 0
             table, bits = auto, 5
         tape_small = table[rgb_index(small, bits)].view(np.uint8)
         n_pixels = tape_small.size
@@ -300,7 +442,7 @@ class ClassicalTapeDetector:
         candidates = plausible & judged
         candidates[0] = False
         if not candidates.any():
-            return out
+            return out, 0
         candidates &= area >= self.rel_area * area[candidates].max()
         fx, fy = w / small_w, h / small_h
         pieces: list[tuple[slice, slice, NDArray[np.uint8], NDArray[np.uint8], float]] = []
@@ -324,7 +466,7 @@ class ClassicalTapeDetector:
                                   [tape | holes for _, _, tape, holes, _ in pieces])
         for rows, cols, tape, holes, max_hole in pieces:
             out[rows, cols] |= _finish(image[rows, cols], tape, holes, max_hole, diameter)
-        return out
+        return out, evidence if pieces else 0
 
     def _piece(self, roi: Image, table: NDArray[np.bool_], bits: int, near: NDArray[np.uint8],
                min_holes: int) -> tuple[NDArray[np.uint8], NDArray[np.uint8], NDArray[np.int32], float] | None:
@@ -402,22 +544,38 @@ def _tape_coloured_holes(roi: Image, tape: NDArray[np.uint8], filled: NDArray[np
     return keep[labels].view(np.uint8)
 
 
-def _ring_contrast(holes: NDArray[np.int32], n_holes: int, colours: Image) -> NDArray[np.float64]:
-    """Distance between each hole's mean colour and that of the 1-px ring around it, (K,)."""
+def _hole_colours(holes: NDArray[np.int32], n_holes: int,
+                  colours: Image) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Mean colour of each hole and of the 1-px ring around it, and its centroid.
+
+    Returns
+    -------
+    inside : (K, 3) mean RGB of each hole's pixels
+    around : (K, 3) mean RGB of the ring of pixels within 1 px outside it
+    centre : (K, 2) centroid (x, y), px
+    """
     grown_img = cv2.dilate(holes.astype(np.uint16) if n_holes < 65535 else holes.astype(np.float32), disc(3))
     where = np.flatnonzero(np.asarray(grown_img).ravel())  # hole and ring pixels only
     inside_id = holes.ravel()[where].astype(np.int64)
     grown = np.asarray(grown_img).ravel()[where].astype(np.int64)
     pixels = colours.reshape(-1, 3)[where].astype(np.float64)
     ring = inside_id == 0
+    y, x = np.divmod(where, holes.shape[1])
 
-    def means(index: NDArray[np.int64], pick: NDArray[np.bool_]) -> NDArray[np.float64]:
+    def means(index: NDArray[np.int64], pick: NDArray[np.bool_], values: NDArray[np.float64]) -> NDArray[np.float64]:
         count = np.maximum(np.bincount(index[pick], minlength=n_holes + 1)[1:], 1)
-        return np.stack([np.bincount(index[pick], weights=pixels[pick, i], minlength=n_holes + 1)[1:]
-                         for i in range(3)], axis=1) / count[:, None]
+        return np.stack([np.bincount(index[pick], weights=values[pick, i], minlength=n_holes + 1)[1:]
+                         for i in range(values.shape[1])], axis=1) / count[:, None]
 
-    inside = means(inside_id, ~ring)
-    around = means(grown, ring)
+    inside = means(inside_id, ~ring, pixels)
+    around = means(grown, ring, pixels)
+    centre = means(inside_id, ~ring, np.stack([x, y], axis=1).astype(np.float64))
+    return inside, around, centre
+
+
+def _ring_contrast(holes: NDArray[np.int32], n_holes: int, colours: Image) -> NDArray[np.float64]:
+    """Distance between each hole's mean colour and that of the 1-px ring around it, (K,)."""
+    inside, around, _ = _hole_colours(holes, n_holes, colours)
     return np.asarray(np.linalg.norm(inside - around, axis=1), dtype=np.float64)
 
 
