@@ -63,6 +63,7 @@ from spinemocap_detectors._morphology import disc
 from spinemocap_detectors.classical import check_image
 
 FloatArray = NDArray[np.float64]
+REFERENCE_SCORE = 0.65  # whole holes scoring this much are the references of the arc fits
 
 
 def _sums(labels: NDArray[np.int64], weights: NDArray[np.float64] | None, n: int) -> FloatArray:
@@ -243,10 +244,11 @@ class CentroidDotDetector:
         good = score >= self.min_score
         if not self.arcs:
             return Dots2D(centres[good], 2.0 * np.sqrt(area_px[good] / np.pi), score[good])
-        accepted = good & whole
         if not self.keep_fitted:
-            good = accepted
-        ids = np.flatnonzero(accepted)  # 0-based blob index of each reference hole
+            good = good & whole
+        # references: whole holes scoring ≥ 0.65 whatever min_score is (so that min_score only
+        # filters, and a lower one does not change which fits are found)
+        ids = np.flatnonzero(whole & (score >= REFERENCE_SCORE))  # 0-based blob index of each
         if len(ids) < 1:
             return Dots2D(centres[good], 2.0 * np.sqrt(area_px[good] / np.pi), score[good])
         ref_of_label = np.full(n_blobs, -1, dtype=np.int64)
@@ -262,12 +264,14 @@ class CentroidDotDetector:
                               s_b[1:][ids], edge_count, t0.astype(np.float64))
         arc_score = self._score_arcs(arcs, edge_count)
         new = arc_score >= self.min_score
-        if new.any():  # not a hole already found (whole, or fitted by the blob's own outline)
-            found = centres[good]
+        kept = np.flatnonzero(good)
+        if new.any() and len(kept):  # one detection per hole: the higher score of a blob and a fit
             radius = np.sqrt(arcs.area_px / np.pi)
-            if len(found):
-                near = np.min(np.sum((arcs.centres_px[:, None] - found[None]) ** 2, axis=2), axis=1)
-                new &= near > (0.8 * radius) ** 2
+            close = (np.sum((arcs.centres_px[:, None] - centres[kept][None]) ** 2, axis=2)
+                     <= ((0.8 * radius) ** 2)[:, None]) & new[:, None]  # (Q, K)
+            fit_wins = arc_score[:, None] > score[kept][None]
+            new &= ~np.any(close & ~fit_wins, axis=1)
+            good[kept[np.any(close & fit_wins & new[:, None], axis=0)]] = False
         return Dots2D(np.concatenate([centres[good], arcs.centres_px[new]]),
                       np.concatenate([2.0 * np.sqrt(area_px[good] / np.pi), 2.0 * np.sqrt(arcs.area_px[new] / np.pi)]),
                       np.concatenate([score[good], arc_score[new]]))
