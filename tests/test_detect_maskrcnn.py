@@ -142,3 +142,24 @@ def test_refine_edges_moves_a_coarse_mask_onto_the_tape() -> None:
     assert mask_iou(coarse, drawn.mask) < 0.9
     refined = refine_mask_edges(drawn.image, coarse, band_px=4)
     assert mask_iou(refined, drawn.mask) > 0.97
+
+
+def test_refine_colour_removes_occluders_lying_on_the_tape() -> None:
+    from spinemocap_detectors.maskrcnn.detector import refine_mask_colour, refine_mask_edges
+
+    from spinemocap.evaluate_2d import mask_iou
+
+    whole = draw_tape(colour="blue", seed=4).mask  # the same tape without the balls
+    drawn = draw_tape(colour="blue", seed=4, occluders=12)  # 30 % of it hidden by shaded skin-coloured balls
+    assert 0.25 < 1 - drawn.mask.sum() / whole.sum() < 0.35
+    coarse = coarse_of(whole)  # what an occluder-blind network gives
+    assert mask_iou(coarse, drawn.mask) < 0.65
+    assert mask_iou(refine_mask_edges(drawn.image, coarse, band_px=4), drawn.mask) < 0.75
+    assert mask_iou(refine_mask_colour(drawn.image, coarse, band_px=4), drawn.mask) > 0.93
+    clean = draw_tape(colour="black", seed=3)
+    assert mask_iou(refine_mask_colour(clean.image, coarse_of(clean.mask), band_px=4), clean.mask) > 0.97
+
+
+def coarse_of(mask: np.ndarray) -> np.ndarray:
+    """``mask`` 3 px too wide and shifted by 2 px: like a network mask at full resolution."""
+    return np.roll(cv2.dilate(mask.astype(np.uint8), np.ones((7, 7), np.uint8)), 2, axis=1).astype(bool)

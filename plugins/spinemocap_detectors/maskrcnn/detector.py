@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import cv2
 import numpy as np
@@ -31,14 +31,19 @@ class MaskRcnnTapeDetector:
     backbone, image_size : architecture of an untrained model (ignored with ``weights``)
     allow_download : let :meth:`train` start from torchvision's pretrained weights (downloads them);
         off by default: nothing is ever downloaded unless asked for
-    refine_edges : move the mask's edge, within one working-size pixel of it, to where the image
-        is half tape, half surroundings (:func:`refine_mask_edges`): the network's 28 × 28 masks
-        are coarse at full resolution
+    refine : how the network's mask is refined at full resolution by colour (its 28 × 28 instance
+        masks are a few pixels off there and cannot follow occluders on the tape):
+        ``colour`` (default) re-decides every pixel of the mask and of a band around it as tape or
+        not (:func:`refine_mask_colour`: removes occluders lying on the tape), ``edges`` only the
+        band around the edge (:func:`refine_mask_edges`), ``none`` keeps the network's mask
+    refine_edges : the former switch: True means ``refine="edges"``, False ``refine="none"``
+        (None: ``refine`` decides)
     """
 
     def __init__(self, *, weights: str | Path | None = None, device: str = "auto", score_threshold: float = 0.5,
                  mask_threshold: float = 0.5, threads: int | None = None, backbone: str = "mobilenet_v3",
-                 image_size: int = 640, allow_download: bool = False, refine_edges: bool = False) -> None:
+                 image_size: int = 640, allow_download: bool = False,
+                 refine: Literal["colour", "edges", "none"] = "colour", refine_edges: bool | None = None) -> None:
         if threads is not None:
             torch.set_num_threads(int(threads))
         self.device = pick_device(device)
@@ -47,7 +52,11 @@ class MaskRcnnTapeDetector:
         self.score_threshold = float(score_threshold)
         self.mask_threshold = float(mask_threshold)
         self.allow_download = bool(allow_download)
-        self.refine_edges = bool(refine_edges)
+        if refine_edges is not None:
+            refine = "edges" if refine_edges else "none"
+        if refine not in ("colour", "edges", "none"):
+            raise ValueError(f"refine must be colour, edges or none, got {refine!r}")
+        self.refine = refine
         self.training: dict[str, Any] = {}
         self.model: torch.nn.Module | None
         if weights is not None:
@@ -68,9 +77,10 @@ class MaskRcnnTapeDetector:
         soft = predict_masks(self.model, [small], self.device, score_threshold=self.score_threshold, soft=True)[0]
         full = cv2.resize(soft.astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR)
         mask = np.asarray(full >= self.mask_threshold)
-        if self.refine_edges and mask.any():
+        if self.refine != "none" and mask.any():
             band = max(2, int(np.ceil(max(h, w) / self.config.image_size)))
-            mask = refine_mask_edges(image, mask, band_px=band)
+            refined = refine_mask_colour if self.refine == "colour" else refine_mask_edges
+            mask = refined(image, mask, band_px=band)
         return mask
 
     def train(self, data: Sequence[Path], out: Path, *, epochs: int = 20, batch_size: int = 2, lr: float = 1e-3,
@@ -139,4 +149,73 @@ def refine_mask_edges(image: NDArray[np.uint8], mask: NDArray[np.bool_], *, band
     new = fill_holes(new.astype(np.uint8), max_area_px=0.05 * max(int(new.sum()), 1))
     out = mask.copy()
     out[y0:y1, x0:x1] = new > 0
+    return out
+
+
+def _colour_features(rgb: NDArray[np.uint8]) -> NDArray[np.float32]:
+    """``(..., 3)`` RGB → chromaticity ``255 r/Σ, 255 g/Σ`` and ``20 ln Σ`` (``Σ = r + g + b + 30``):
+    shading on a ball or on skin changes mostly the last, tape against skin mostly the first two."""
+    x = rgb.astype(np.float32)
+    total = x.sum(axis=-1, keepdims=True) + np.float32(30.0)
+    return np.concatenate([255.0 * x[..., :2] / total, 20.0 * np.log(total)], axis=-1)
+
+
+def _log_gaussian(x: NDArray[np.float32], samples: NDArray[np.float32]) -> NDArray[np.float64]:
+    """Log-density (up to a constant) at ``x (..., 3)`` of a Gaussian fitted to ``samples (N, 3)``."""
+    mean = samples.mean(axis=0)
+    cov = np.cov(samples.T.astype(np.float64)) + 4.0 * np.eye(3)
+    d = x - mean
+    return -0.5 * np.einsum("...i,ij,...j->...", d, np.linalg.inv(cov), d) - 0.5 * np.log(np.linalg.det(cov))
+
+
+def refine_mask_colour(image: NDArray[np.uint8], mask: NDArray[np.bool_], *, band_px: int,
+                       fill_perforations: float = 2.5) -> NDArray[np.bool_]:
+    """Re-decide every pixel of ``mask (H, W)`` and of a ``band_px`` band around it by colour.
+
+    Colours are :func:`_colour_features`. ``S`` = median of a 3 px ring outside the band; the tape
+    colour is found by 2-means inside the mask (3 rounds of nearest of ``T``/``S``, ``T`` started
+    from the quarter of the mask's pixels farthest from ``S``); then a Gaussian is fitted to each
+    class (tape: the mask's pixels nearer ``T``; not tape: the others and the ring) and each pixel
+    goes to the likelier one. Enclosed non-tape regions up to ``fill_perforations`` × the median
+    enclosed-region area (the perforations, which the ground truth counts as tape) are filled;
+    larger ones are occluders lying on the tape and stay out; a 3 px closing ends it. Returns
+    ``mask`` unchanged when the colours do not separate.
+    """
+    from spinemocap_detectors._morphology import disc, fill_holes, hole_labels
+
+    x, y, w, h = cv2.boundingRect(mask.view(np.uint8))
+    pad = 2 * band_px + 6
+    x0, y0 = max(0, x - pad), max(0, y - pad)
+    x1, y1 = min(mask.shape[1], x + w + pad), min(mask.shape[0], y + h + pad)
+    feats = _colour_features(image[y0:y1, x0:x1])
+    solid = np.ascontiguousarray(mask[y0:y1, x0:x1]).view(np.uint8)
+    grown = np.asarray(cv2.dilate(solid, disc(2 * band_px + 1)), dtype=np.uint8)
+    ring = np.asarray(cv2.dilate(grown, disc(7)), dtype=np.uint8) & (1 - grown)
+    inside = feats[solid > 0][::2]
+    outside = feats[ring > 0][::2]
+    if len(inside) < 8 or len(outside) < 8:
+        return mask
+    s_feat = np.median(outside, axis=0)
+    dist_s = np.linalg.norm(inside - s_feat, axis=1)
+    t_feat = np.median(inside[dist_s >= np.percentile(dist_s, 75)], axis=0)
+    near_t = np.zeros(len(inside), dtype=bool)
+    for _ in range(3):
+        near_t = np.linalg.norm(inside - t_feat, axis=1) < dist_s
+        if near_t.sum() < 4:
+            return mask
+        t_feat = np.median(inside[near_t], axis=0)
+    if float(np.linalg.norm(t_feat - s_feat)) < 2.0:
+        return mask
+    candidates = feats[grown > 0]
+    score = _log_gaussian(candidates, inside[near_t]) - _log_gaussian(
+        candidates, np.concatenate([inside[~near_t], outside]))
+    tape = np.zeros_like(solid)
+    tape[grown > 0] = score > 0
+    _, areas = hole_labels(tape, min_area_px=4)
+    if len(areas):
+        tape = fill_holes(tape, max_area_px=fill_perforations * float(np.median(areas)))
+    tape = np.asarray(cv2.morphologyEx(tape, cv2.MORPH_CLOSE, disc(3), borderType=cv2.BORDER_CONSTANT,
+                                       borderValue=0), dtype=np.uint8)
+    out = np.zeros_like(mask)
+    out[y0:y1, x0:x1] = tape > 0
     return out
