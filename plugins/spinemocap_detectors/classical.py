@@ -195,7 +195,8 @@ class ClassicalTapeDetector:
     hole_contrast : a hole is a perforation if its mean colour differs from its surroundings' by
         at least this (RGB units); noise holes along the border between two shades do not
     density_range : a component's perforations cover this share of it (holes included)
-    min_auto_holes : without a colour model, the tape's cluster must have this many perforations
+    min_auto_holes : without a colour model, the tape's cluster must have this many lattice perforations
+        (:meth:`auto_evidence`) in one component
     merge_distance : without a colour model, pairs of colour clusters closer than this (Lab,
         lightness weighted) are also tried as the tape's colour
     lattice_ratio, colour_tolerance : without a colour model, what makes perforations a lattice
@@ -211,7 +212,7 @@ class ClassicalTapeDetector:
                  scale: int | None = None, n_clusters: int = 6, min_area_frac: float = 3e-5,
                  max_tape_frac: float = 0.3, rel_area: float = 0.02, min_holes: int | None = None,
                  min_hole_px: float = 5.0, hole_contrast: float = 15.0,
-                 density_range: tuple[float, float] = (0.02, 0.6), min_auto_holes: int = 3,
+                 density_range: tuple[float, float] = (0.02, 0.6), min_auto_holes: int = 5,
                  merge_distance: float = 20.0, lattice_ratio: float = 3.0, colour_tolerance: float = 0.4,
                  min_lattice_density: float = 0.05, max_surround: float = 0.5) -> None:
         if weights is not None and colour is not None:
