@@ -73,18 +73,27 @@ def _occlude(image: np.ndarray, centre: np.ndarray, radius: float) -> np.ndarray
     return out
 
 
-def test_partly_hidden_hole_is_fitted_and_a_hidden_centre_is_rejected() -> None:
+def test_partly_hidden_hole_is_fitted_and_a_hidden_centre_is_placed_right_or_dropped() -> None:
     drawn = draw_tape(colour="blue", seed=5, noise=1.0, angle_deg=0.0)
     r_hole = 6.0  # 5 mm at 1.2 px/mm
     partly, hidden = drawn.centres_px[4], drawn.centres_px[10]
     # a disc whose edge crosses the first hole a third of the way in, and one covering the other's centre
     image = _occlude(drawn.image, partly + np.array([r_hole + 20.0 - 2 * r_hole / 3, 0.0]), 20.0)
     image = _occlude(image, hidden + np.array([-(20.0 - 2.0), 0.0]), 20.0)
-    dots = DOTS.detect(image, TAPE.detect(image))
+    mask = TAPE.detect(image)
+    dots = DOTS.detect(image, mask)
     near = np.linalg.norm(dots.centres_px - partly, axis=1)
     assert near.min() < 0.5  # fitted from the tape-bordered edge
     assert dots.score[near.argmin()] < 0.9  # marked as less certain than a whole hole
-    assert np.linalg.norm(dots.centres_px - hidden, axis=1).min() > 2.0  # the fragment is dropped
+    # the hidden-centre hole: kept (the default) only at its true centre and scored below a whole
+    # hole — never a biased fragment 1–2 px off; with keep_hidden=False it is dropped
+    near_hidden = np.linalg.norm(dots.centres_px - hidden, axis=1)
+    assert near_hidden.min() < 0.5 or near_hidden.min() > 2.0
+    if near_hidden.min() < 0.5:
+        assert dots.score[near_hidden.argmin()] < 0.9
+    strict = CentroidDotDetector(keep_hidden=False).detect(image, mask)
+    assert np.linalg.norm(strict.centres_px - hidden, axis=1).min() > 2.0
+    assert np.linalg.norm(strict.centres_px - partly, axis=1).min() < 0.5
 
 
 def test_specular_spot_on_the_tape_is_not_a_hole() -> None:

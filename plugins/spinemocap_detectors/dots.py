@@ -39,7 +39,7 @@ Inside the mask's bounding box (full resolution):
    (more than half: the centre is seen) with ≥ 40 % of its interior hole-coloured, or — a
    shorter arc (≥ 5 sectors), where a skin-bright occluder borders the rest — a very clean one
    (RMS ≤ 0.25 px, ≥ 90 % of the interior hole-coloured and flat, ≥ 0.9 sharpness, enough
-   points). Unless ``keep_hidden``, its centre must also show the skin seen just inside the arc
+   points). With ``keep_hidden=False`` its centre must also show the skin seen just inside the arc
    (colour step ≤ 0.12 of |S − T|, ≤ 0.08 for the short arcs): an occluder lying over the centre
    is rejected, although the fit finds that centre all the same. It scores
    ``0.65 + 0.25 · clip((arc − 0.3)/0.5) · (1 − RMS/0.5)`` (0.65…0.9: less certain than a whole
@@ -86,8 +86,11 @@ class CentroidDotDetector:
         neighbour at an oblique view, or with a skin-coloured occluder lying on the tape)
     arcs : find partly hidden holes by reference-shaped ellipse fits to their tape-bordered arcs
     keep_fitted : also keep the free-ellipse fits of non-whole blobs (the detector before ``arcs``)
-    keep_hidden : keep arc fits whose centre an occluder covers (their centre is still the hole's;
-        the benchmark's strict precision counts them as false positives)
+    keep_hidden : keep arc fits whose centre an occluder covers (default: the reference-shaped fit
+        puts them at the hole's true centre, within 0.25 px on the benchmark captures, and their
+        score is below a whole hole's; the benchmark's strict precision counts them as false
+        positives). ``False`` also rejects some fits whose centre pixel is seen but touches the
+        occluder: recall drops (97.1 → 94.2 % on ``heavy+blur+jpeg``)
     arc_min : share of the outline's 16 sectors bordering tape for a fit to count as centre-seen
     fill_px : regions up to this area that the mask encloses are added to it
     """
@@ -95,7 +98,7 @@ class CentroidDotDetector:
     def __init__(self, *, threshold: float = 0.5, min_area_px: float = 3.0, max_area_px: float = 5000.0,
                  window_px: int = 2, min_score: float = 0.65, min_contrast: float = 12.0,
                  min_arc: float = 0.6, split: bool = True, arcs: bool = True, keep_fitted: bool = False,
-                 keep_hidden: bool = False, arc_min: float = 0.56, fill_px: float = 600.0) -> None:
+                 keep_hidden: bool = True, arc_min: float = 0.56, fill_px: float = 600.0) -> None:
         self.threshold = float(threshold)
         self.min_area_px = float(min_area_px)
         self.max_area_px = float(max_area_px)
