@@ -1,10 +1,13 @@
 """The classical tape detector: colour segmentation at reduced resolution, refined at full resolution.
 
 1. Downscale the image by ``scale`` (bilinear: each output pixel averages 2×2 input pixels).
-2. Classify colours with a tape-colour table (:mod:`.colour`): a learned one (``weights`` file or
-   :meth:`ClassicalTapeDetector.fit`), or — with none — one found per image: the image's colours
-   are clustered and the tape is the cluster that encloses most small holes (the perforations
-   show skin through the tape, a pattern other regions rarely have).
+2. Classify colours with a tape-colour table (:mod:`.colour`): a learned one (``weights`` file,
+   :meth:`ClassicalTapeDetector.fit`, or :meth:`~ClassicalTapeDetector.learn` without labels), or
+   — with none — one found per image: the image's colours are clustered and the tape is the
+   cluster with the strongest perforation evidence (:func:`lattice_evidence`): holes of one size
+   and one colour — the skin around the tape — in a lattice, covering a good share of the
+   component (gaps between skin-coloured occluders, or shading on them, vary in size and content
+   and lie scattered).
 3. Close (3 px disc: bridges holes that cut the edge at oblique views); keep connected components
    of plausible size (``min_area_frac`` to ``max_tape_frac`` of the image, ≥ ``rel_area`` of the
    largest one) — without a colour model only those that are tape-like by their perforations
