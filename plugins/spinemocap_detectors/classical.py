@@ -265,6 +265,9 @@ class ClassicalTapeDetector:
         (median Lab) are compared, each image is supported by the evidence (lattice holes,
         :meth:`auto_evidence`) of the images of the same colour (within ``merge_distance``), and
         of the best-supported colour the images with at least half the best evidence are fitted.
+        Then one round of self-training: the learned model detects every image (it also finds
+        the tape where the clustering saw too few perforations) and is refitted on all images
+        where it found tape, unless that at least doubles the share of pixels it calls tape.
         Raises ValueError if no image shows the tape, or if the learned colour covers more than
         ``max_tape_frac`` of those images (not a tape).
         """
@@ -288,8 +291,7 @@ class ClassicalTapeDetector:
         covered = learned._coverage([images[i] for i in picks])
         if covered > self.max_tape_frac:
             raise ValueError(f"the learned tape colour covers {100 * covered:.0f} % of the images: not a tape")
-        # one round of self-training: the learned colour finds the tape where clustering could not
-        # (small or hidden perforations); refit on every image where it finds perforated tape
+        # self-training: the learned colour finds the tape where clustering saw too few perforations
         masks = [learned.detect(image) for image in images]
         seen = [i for i, mask in enumerate(masks) if mask.any()]
         if len(seen) > len(picks):
@@ -309,7 +311,8 @@ class ClassicalTapeDetector:
 
         Sources with masks (synthetic captures, COCO files: :mod:`.training_data`) train it
         supervised; a plain session folder trains it without labels (the images and masks
-        :meth:`learn` picks) from up to ``max_frames`` evenly spaced frames. Options of iterative trainers (epochs, …) do not apply.
+        :meth:`learn` picks) from up to ``max_frames`` evenly spaced frames. Options of iterative
+        trainers (epochs, …) do not apply.
         """
         from spinemocap.io.session import open_session
         from spinemocap_detectors.colour import save_colour_lut
