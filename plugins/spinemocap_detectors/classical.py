@@ -267,7 +267,7 @@ class ClassicalTapeDetector:
         of the best-supported colour the images with at least half the best evidence are fitted.
         Then one round of self-training: the learned model detects every image (it also finds
         the tape where the clustering saw too few perforations) and is refitted on all images
-        where it found tape, unless that at least doubles the share of pixels it calls tape.
+        where it found tape, unless that more than doubles the share of pixels it calls tape.
         Raises ValueError if no image shows the tape, or if the learned colour covers more than
         ``max_tape_frac`` of those images (not a tape).
         """
