@@ -14,11 +14,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from spinemocap_detectors.classical import (
-    ClassicalTapeDetector,
-    find_perforations,
-    lattice_evidence,
-)
+from spinemocap_detectors._perforations import find_perforations, lattice_evidence
+from spinemocap_detectors.classical import ClassicalTapeDetector
 from test_detect_drawing import SKIN_RGB, draw_tape
 
 from spinemocap.cli.evaluate_cmd import evaluate_track
