@@ -172,14 +172,14 @@ def refine_mask_colour(image: NDArray[np.uint8], mask: NDArray[np.bool_], *, ban
                        fill_perforations: float = 2.5) -> NDArray[np.bool_]:
     """Re-decide every pixel of ``mask (H, W)`` and of a ``band_px`` band around it by colour.
 
-    Colours are :func:`_colour_features`. ``S`` = median of a 3 px ring outside the band; the tape
-    colour is found by 2-means inside the mask (3 rounds of nearest of ``T``/``S``, ``T`` started
-    from the quarter of the mask's pixels farthest from ``S``); then a Gaussian is fitted to each
-    class (tape: the mask's pixels nearer ``T``; not tape: the others and the ring) and each pixel
-    goes to the likelier one. Enclosed non-tape regions up to ``fill_perforations`` × the median
-    enclosed-region area (the perforations, which the ground truth counts as tape) are filled;
-    larger ones are occluders lying on the tape and stay out; a 3 px closing ends it. Returns
-    ``mask`` unchanged when the colours do not separate.
+    Colours are :func:`_colour_features`. The pixels of the mask and of a 3 px ring outside the
+    band are split in two by 2-means (5 rounds, started from the ring's median and from the median
+    of the quarter of the mask's pixels farthest from it); the tape is the class whose share of
+    the mask exceeds its share of the ring (by ≥ 0.1, else ``mask`` is returned unchanged, as when
+    the two centres are closer than 2). A Gaussian is fitted to each class and every pixel of the
+    mask and band goes to the likelier one. Enclosed non-tape regions up to ``fill_perforations``
+    × the median enclosed-region area (the perforations, which the ground truth counts as tape)
+    are filled; larger ones are occluders lying on the tape and stay out; a 3 px closing ends it.
     """
     from spinemocap_detectors._morphology import disc, fill_holes, hole_labels
 
@@ -195,22 +195,26 @@ def refine_mask_colour(image: NDArray[np.uint8], mask: NDArray[np.bool_], *, ban
     outside = feats[ring > 0][::2]
     if len(inside) < 8 or len(outside) < 8:
         return mask
-    s_feat = np.median(outside, axis=0)
-    dist_s = np.linalg.norm(inside - s_feat, axis=1)
-    t_feat = np.median(inside[dist_s >= np.percentile(dist_s, 75)], axis=0)
-    near_t = np.zeros(len(inside), dtype=bool)
-    for _ in range(3):
-        near_t = np.linalg.norm(inside - t_feat, axis=1) < dist_s
-        if near_t.sum() < 4:
+    # 2-means over the mask's and the ring's pixels; the tape is the class more common inside than around
+    both = np.concatenate([inside, outside])
+    around = np.median(outside, axis=0)
+    far = np.linalg.norm(inside - around, axis=1)
+    centres = np.stack([around, np.median(inside[far >= np.percentile(far, 75)], axis=0)])
+    label = np.zeros(len(both), dtype=np.int64)
+    for _ in range(5):
+        label = np.linalg.norm(both[:, None] - centres[None], axis=2).argmin(axis=1)
+        if np.bincount(label, minlength=2).min() < 8:
             return mask
-        t_feat = np.median(inside[near_t], axis=0)
-    if float(np.linalg.norm(t_feat - s_feat)) < 2.0:
+        centres = np.stack([both[label == k].mean(axis=0) for k in range(2)])
+    share = np.bincount(label[:len(inside)], minlength=2) / len(inside) - np.bincount(
+        label[len(inside):], minlength=2) / len(outside)
+    tape_k = int(np.argmax(share))
+    if share[tape_k] < 0.1 or float(np.linalg.norm(centres[0] - centres[1])) < 2.0:
         return mask
     candidates = feats[grown > 0]
-    score = _log_gaussian(candidates, inside[near_t]) - _log_gaussian(
-        candidates, np.concatenate([inside[~near_t], outside]))
+    tape_px = _log_gaussian(candidates, both[label == tape_k]) > _log_gaussian(candidates, both[label != tape_k])
     tape = np.zeros_like(solid)
-    tape[grown > 0] = score > 0
+    tape[grown > 0] = tape_px
     _, areas = hole_labels(tape, min_area_px=4)
     if len(areas):
         tape = fill_holes(tape, max_area_px=fill_perforations * float(np.median(areas)))
