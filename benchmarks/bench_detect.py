@@ -292,10 +292,11 @@ def main() -> None:
             if name == "clean" and config.startswith("learned from 3"):
                 clean_frames = frames
             if config.startswith("learned from another"):
-                if name != "clean":  # the detector that keeps fits of holes whose centre is hidden
-                    kept, cpu_k, wall_k, kept_frames = run(session, tape, CentroidDotDetector(keep_hidden=True), truth)
-                    print(row(name, config + ", hidden centres kept", kept, cpu_k, wall_k))
-                    strict_rows.append(strict_row(name + " (hidden centres kept)", kept_frames, truth))
+                if name != "clean":  # the detector that rejects fits of holes whose centre is hidden
+                    rejected, cpu_k, wall_k, rejected_frames = run(session, tape, CentroidDotDetector(keep_hidden=False),
+                                                                   truth)
+                    print(row(name, config + ", hidden centres rejected", rejected, cpu_k, wall_k))
+                    strict_rows.append(strict_row(name + " (hidden centres rejected)", rejected_frames, truth))
                 *_, low_frames = run(session, tape, CentroidDotDetector(min_score=0.3), truth)
                 curves += threshold_rows(name, low_frames, truth, (0.3, 0.5, 0.65, 0.8))
                 by_share += recall_by_visibility(name, session, frames, truth)
