@@ -41,7 +41,7 @@ def test_bad_values_name_the_key(tmp_path: Path, text: str, message: str) -> Non
 def test_not_toml(tmp_path: Path) -> None:
     path = tmp_path / "c.toml"
     path.write_text("jobs = = 2")
-    with pytest.raises(ConfigError, match="c.toml: not valid TOML"):
+    with pytest.raises(ConfigError, match=r"c\.toml: not valid TOML"):
         read_config_file(path)
 
 

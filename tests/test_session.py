@@ -72,7 +72,7 @@ def test_video_session(tmp_path: Path) -> None:
 def test_missing_calibration(tmp_path: Path) -> None:
     make_session(tmp_path)
     (tmp_path / "calibration.toml").unlink()
-    with pytest.raises(SessionError, match="missing calibration.toml"):
+    with pytest.raises(SessionError, match=r"missing calibration\.toml"):
         open_session(tmp_path)
 
 
@@ -105,7 +105,7 @@ def test_image_size_differs_from_calibration(tmp_path: Path) -> None:
 def test_unreadable_video(tmp_path: Path) -> None:
     make_session(tmp_path, video=True)
     (tmp_path / "videos" / "cam2.avi").write_bytes(b"not a video at all")
-    with pytest.raises(SessionError, match="cam2.avi: cannot open video"):
+    with pytest.raises(SessionError, match=r"cam2\.avi: cannot open video"):
         open_session(tmp_path)
 
 

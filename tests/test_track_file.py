@@ -53,9 +53,9 @@ def test_damaged_files_give_one_clear_error(tmp_path: Path) -> None:
     good = write_track(tmp_path / "good.npz", small_track())
     truncated = tmp_path / "truncated.npz"
     truncated.write_bytes(good.read_bytes()[:200])
-    with pytest.raises(TrackFileError, match="truncated.npz: not a spinemocap track"):
+    with pytest.raises(TrackFileError, match=r"truncated\.npz: not a spinemocap track"):
         read_track(truncated)
-    with pytest.raises(TrackFileError, match="missing.npz: cannot read"):
+    with pytest.raises(TrackFileError, match=r"missing\.npz: cannot read"):
         read_track(tmp_path / "missing.npz")
     other = tmp_path / "other.npz"
     np.savez(other, x=np.zeros(3))
@@ -71,5 +71,5 @@ def test_damaged_files_give_one_clear_error(tmp_path: Path) -> None:
     data["meta"] = np.frombuffer(b'{"format": "something-else"}', dtype=np.uint8)
     bad_meta = tmp_path / "bad_meta.npz"
     np.savez(bad_meta, **data)
-    with pytest.raises(TrackFileError, match="bad_meta.npz: meta"):
+    with pytest.raises(TrackFileError, match=r"bad_meta\.npz: meta"):
         read_track(bad_meta)
