@@ -211,18 +211,18 @@ def maskrcnn_rows(weights: Path, sessions: dict[str, Path]) -> list[str]:
 
     from spinemocap.evaluate_2d import mask_iou
 
-    plain = MaskRcnnTapeDetector(weights=weights, device="cpu", threads=1)
-    refined = MaskRcnnTapeDetector(weights=weights, device="cpu", threads=1, refine_edges=True)
-    info = plain.training
+    detectors = {refine: MaskRcnnTapeDetector(weights=weights, device="cpu", threads=1, refine=refine)
+                 for refine in ("none", "edges", "colour")}
+    info = detectors["none"].training
     lines = [f"weights: {weights} (epochs {info.get('epochs')}, validation IoU at working size "
              f"{info.get('val_iou')})", "",
-             "| capture | images with tape | mean IoU | median IoU | mean IoU, refine_edges | "
-             "CPU ms/image (1 thread) | with refine_edges |", "|---|---|---|---|---|---|---|"]
+             "| capture | images with tape | mean IoU, network alone (refine=none) | refine=edges | "
+             "refine=colour (default) | CPU ms/image (1 thread): none / edges / colour |",
+             "|---|---|---|---|---|---|"]
     for name, session in sessions.items():
         truth = load_ground_truth(session)
-        ious: list[float] = []
-        ious_refined: list[float] = []
-        seconds = seconds_refined = 0.0
+        ious: dict[str, list[float]] = {refine: [] for refine in detectors}
+        seconds = dict.fromkeys(detectors, 0.0)
         n = 0
         with open_session(session) as sess:
             for f in range(sess.n_frames):
@@ -230,15 +230,14 @@ def maskrcnn_rows(weights: Path, sessions: dict[str, Path]) -> list[str]:
                     if not truth.visible[f, :, c].any():
                         continue
                     gt = truth.tape_mask(c, f)
-                    t0 = time.perf_counter()
-                    ious.append(mask_iou(plain.detect(image), gt))
-                    t1 = time.perf_counter()
-                    ious_refined.append(mask_iou(refined.detect(image), gt))
-                    seconds += t1 - t0
-                    seconds_refined += time.perf_counter() - t1
+                    for refine, detector in detectors.items():
+                        t0 = time.perf_counter()
+                        ious[refine].append(mask_iou(detector.detect(image), gt))
+                        seconds[refine] += time.perf_counter() - t0
                     n += 1
-        lines.append(f"| {name} | {n} | {np.mean(ious):.4f} | {np.median(ious):.4f} | {np.mean(ious_refined):.4f} | "
-                     f"{1e3 * seconds / max(n, 1):.0f} | {1e3 * seconds_refined / max(n, 1):.0f} |")
+        times = " / ".join(f"{1e3 * seconds[r] / max(n, 1):.0f}" for r in detectors)
+        lines.append(f"| {name} | {n} | {np.mean(ious['none']):.4f} | {np.mean(ious['edges']):.4f} | "
+                     f"{np.mean(ious['colour']):.4f} | {times} |")
     if torch.cuda.is_available():
         lines.append("(a CUDA GPU is present: rerun with device='cuda' for GPU times)")
     return lines

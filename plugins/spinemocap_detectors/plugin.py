@@ -40,7 +40,7 @@ def spinemocap_tape_detectors() -> list[TapeDetectorPlugin]:
             name="maskrcnn",
             factory=_maskrcnn,
             description="torchvision Mask R-CNN (MobileNetV3-FPN by default) from a local weights file "
-                        "(spinemocap detector train); options: weights, device, threads, refine_edges",
+                        "(spinemocap detector train); options: weights, device, threads, refine (colour|edges|none)",
             requires=("torch", "torchvision"),
         ),
     ]
