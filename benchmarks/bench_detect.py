@@ -28,6 +28,7 @@ from spinemocap_detectors.classical import ClassicalTapeDetector
 from spinemocap_detectors.dots import CentroidDotDetector
 
 from spinemocap.evaluate_2d import Detection2DReport, evaluate_frames
+from spinemocap.geometry import tangent_basis
 from spinemocap.io.ground_truth import GroundTruth, load_ground_truth
 from spinemocap.io.session import open_session
 from spinemocap.stages.detect import detect_frame, hole_centroid_offset_px
@@ -108,11 +109,7 @@ def threshold_rows(name: str, frames: list, truth: GroundTruth, thresholds: tupl
 def visible_fraction(truth: GroundTruth, rig, frame: int, camera: int, radius_m: float) -> np.ndarray:
     """Share of each hole's disc (D,) that the ground-truth tape mask shows (occluders excluded)."""
     mask = truth.tape_mask(camera, frame)
-    n = truth.normals[frame]
-    helper = np.where(np.abs(n[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
-    e1 = np.cross(n, helper)
-    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    e2 = np.cross(n, e1)
+    e1, e2 = tangent_basis(truth.normals[frame])
     rho = 0.9 * radius_m * np.sqrt((np.arange(6) + 0.5) / 6)
     phi = 2 * np.pi * (np.arange(24) + 0.5) / 24
     u, v = (rho[:, None] * np.cos(phi)).ravel(), (rho[:, None] * np.sin(phi)).ravel()
@@ -157,10 +154,7 @@ def row(name: str, config: str, r: Detection2DReport, cpu_ms: float, wall_ms: fl
 def shape_operators(truth: GroundTruth, frame: int) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
     """Per dot, the shape operator (2, 2) fitted to its neighbours' normal offsets (within 40 mm)."""
     x, n = truth.dots_m[frame], truth.normals[frame]
-    helper = np.where(np.abs(n[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
-    e1 = np.cross(n, helper)
-    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    e2 = np.cross(n, e1)
+    e1, e2 = tangent_basis(n)
     shapes = np.zeros((len(x), 2, 2))
     for i in range(len(x)):
         d = x - x[i]

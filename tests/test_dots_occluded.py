@@ -9,6 +9,7 @@ import pytest
 from spinemocap_detectors.dots import CentroidDotDetector
 
 from spinemocap.evaluate_2d import match_dots
+from spinemocap.geometry import tangent_basis
 from spinemocap.io.calibration import read_calibration
 from spinemocap.io.ground_truth import GroundTruth, load_ground_truth
 from spinemocap.io.session import open_session
@@ -29,11 +30,7 @@ def occluded(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def _partly_hidden(truth: GroundTruth, rig, frame: int, camera: int) -> np.ndarray:
     """(D,) holes whose rim (24 points at 0.9 of the radius) is not all inside the true tape mask."""
     mask = truth.tape_mask(camera, frame)
-    n = truth.normals[frame]
-    helper = np.where(np.abs(n[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
-    e1 = np.cross(n, helper)
-    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    e2 = np.cross(n, e1)
+    e1, e2 = tangent_basis(truth.normals[frame])
     phi = 2 * np.pi * np.arange(24) / 24
     rim = 0.9 * HOLE_RADIUS_M * (np.cos(phi)[None, :, None] * e1[:, None] + np.sin(phi)[None, :, None] * e2[:, None])
     px = np.rint(rig[camera].project(truth.dots_m[frame][:, None] + rim))

@@ -14,7 +14,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from spinemocap.geometry import Camera
+from spinemocap.geometry import Camera, tangent_basis
 from spinemocap.protocols import DotDetector, TapeDetector
 from spinemocap.types import Dots2D, FrameDetections
 
@@ -57,14 +57,6 @@ def detect_frame(images: Sequence[Image], tape_detector: TapeDetector, dot_detec
     return FrameDetections(tuple(dots), tuple(masks))
 
 
-def _tangent_basis(normals: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Two unit tangents ``(N, 3)`` orthogonal to ``normals (N, 3)`` and to each other."""
-    helper = np.where(np.abs(normals[:, 2:3]) < 0.9, np.array([[0.0, 0.0, 1.0]]), np.array([[1.0, 0.0, 0.0]]))
-    e1 = np.cross(normals, helper)
-    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    return e1, np.cross(normals, e1)
-
-
 def hole_centroid_offset_px(camera: Camera, centres_m: NDArray[np.float64], normals: NDArray[np.float64],
                             radius_m: float, *, shape_per_m: NDArray[np.float64] | None = None,
                             basis: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
@@ -92,7 +84,7 @@ def hole_centroid_offset_px(camera: Camera, centres_m: NDArray[np.float64], norm
     centres = np.asarray(centres_m, dtype=float).reshape(-1, 3)
     n = np.asarray(normals, dtype=float).reshape(-1, 3)
     n = n / np.linalg.norm(n, axis=1, keepdims=True)
-    e1, e2 = basis if basis is not None else _tangent_basis(n)
+    e1, e2 = basis if basis is not None else tangent_basis(n)
     shape = np.zeros((len(centres), 2, 2)) if shape_per_m is None else np.asarray(shape_per_m, float)
     rho = radius_m * np.sqrt((np.arange(n_rings) + 0.5) / n_rings)
     phi = 2 * np.pi * (np.arange(n_angles) + 0.5) / n_angles

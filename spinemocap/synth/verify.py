@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from spinemocap.geometry import Camera
+from spinemocap.geometry import Camera, tangent_basis
 from spinemocap.io.calibration import read_calibration
 from spinemocap.io.ground_truth import load_ground_truth
 
@@ -28,10 +28,7 @@ def hole_ellipses(camera: Camera, centres_m: FloatArray, normals: FloatArray, ra
     """
     normals = np.asarray(normals, dtype=float)
     centres_m = np.asarray(centres_m, dtype=float)
-    helper = np.where(np.abs(normals[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
-    t1 = np.cross(normals, helper)
-    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
-    t2 = np.cross(normals, t1)
+    t1, t2 = tangent_basis(normals)
     eps = 1e-4
     j1 = (camera.project(centres_m + eps * t1) - camera.project(centres_m - eps * t1)) / (2 * eps)
     j2 = (camera.project(centres_m + eps * t2) - camera.project(centres_m - eps * t2)) / (2 * eps)
