@@ -27,7 +27,7 @@ import numpy as np
 from spinemocap_detectors.classical import ClassicalTapeDetector
 from spinemocap_detectors.dots import CentroidDotDetector
 
-from spinemocap.evaluate_2d import Detection2DReport, evaluate_frames
+from spinemocap.evaluation.detections import Detection2DReport, evaluate_frames
 from spinemocap.geometry import tangent_basis
 from spinemocap.io.ground_truth import GroundTruth, load_ground_truth
 from spinemocap.io.session import open_session
@@ -124,7 +124,7 @@ def visible_fraction(truth: GroundTruth, rig, frame: int, camera: int, radius_m:
 
 def recall_by_visibility(name: str, session: Path, frames: list, truth: GroundTruth) -> list[str]:
     """Recall of visible holes split by how much of the hole the occluders leave."""
-    from spinemocap.evaluate_2d import match_dots
+    from spinemocap.evaluation.detections import match_dots
     from spinemocap.io.calibration import read_calibration
 
     rig = read_calibration(session / "calibration.toml")
@@ -168,7 +168,7 @@ def shape_operators(truth: GroundTruth, frame: int) -> tuple[np.ndarray, tuple[n
 
 def bias_table(session: Path, truth: GroundTruth, frames: list, radius_m: float) -> list[str]:
     """Predicted centroid offsets (flat / curved) and measured offsets of the matched detections."""
-    from spinemocap.evaluate_2d import match_dots
+    from spinemocap.evaluation.detections import match_dots
     from spinemocap.io.calibration import read_calibration
 
     rig = read_calibration(session / "calibration.toml")
@@ -203,7 +203,7 @@ def maskrcnn_rows(weights: Path, sessions: dict[str, Path]) -> list[str]:
     import torch
     from spinemocap_detectors.maskrcnn.detector import MaskRcnnTapeDetector
 
-    from spinemocap.evaluate_2d import mask_iou
+    from spinemocap.evaluation.detections import mask_iou
 
     detectors = {refine: MaskRcnnTapeDetector(weights=weights, device="cpu", threads=1, refine=refine)
                  for refine in ("none", "edges", "colour")}

@@ -7,7 +7,7 @@ Sources of frames:
   from matching it to the projected visible holes (3 px).
 * ``--make-captures DIR``: render the four standard captures there first (``paper`` preset,
   no / heavy occluders, 22 and 62 dots) unless they exist.
-* ``--sim``: geometric simulation (``spinemocap.simulate``): clean, spurious blobs, occlusion.
+* ``--sim``: geometric simulation (``spinemocap.synth.observe``): clean, spurious blobs, occlusion.
 
 Times are CPU seconds of the calling thread (``time.thread_time``; every backend runs with one
 thread), so they are comparable on a loaded machine; wall-clock medians are printed beside.
@@ -36,11 +36,11 @@ from numpy.typing import NDArray  # noqa: E402
 
 from spinemocap.geometry import Rig  # noqa: E402
 from spinemocap.layout import TapeLayout, kinesio_layout  # noqa: E402
-from spinemocap.protocols import LpSolver  # noqa: E402
-from spinemocap.registry import Registry  # noqa: E402
+from spinemocap.plugin.protocols import LpSolver  # noqa: E402
+from spinemocap.plugin.registry import Registry  # noqa: E402
 from spinemocap.stages.candidates import CandidateParams, triangulate_candidates  # noqa: E402
 from spinemocap.stages.edges import EdgeParams, select_edges  # noqa: E402
-from spinemocap.stages.edges_eval import point_dot_ids, score_edges  # noqa: E402
+from spinemocap.evaluation.edges import point_dot_ids, score_edges  # noqa: E402
 from spinemocap.types import Dots2D, FrameDetections  # noqa: E402
 
 
@@ -80,7 +80,7 @@ def load_capture(path: Path, detections: str = "detector", noise_px: float = 0.3
     """Frames of a rendered capture; blobs from the built-in detectors (``detections="detector"``)
     or, to measure this stage alone, the projected visible holes with Gaussian noise and the
     ground-truth tape masks (``"truth"``)."""
-    from spinemocap.evaluate_2d import match_dots
+    from spinemocap.evaluation.detections import match_dots
     from spinemocap.io.calibration import read_calibration
     from spinemocap.io.ground_truth import load_ground_truth
     from spinemocap.io.layout_file import resolve_layout
@@ -125,7 +125,7 @@ SIM_SCENARIOS = {"clean": (0.05, 0.0, 0), "spurious": (0.1, 0.0, 10), "occluded"
 
 
 def simulated(rows: int, scenario: str, n_frames: int) -> FrameSet:
-    from spinemocap.simulate import arc_rig, observe, tape_on_back
+    from spinemocap.synth.observe import arc_rig, observe, tape_on_back
 
     rig = arc_rig()
     layout = kinesio_layout(rows)
@@ -209,7 +209,7 @@ STUDY: dict[str, EdgeParams] = {
 
 def stress(solver: LpSolver) -> list[str]:
     """No tape, a single camera, thousands of spurious blobs: empty, diagnosed, bounded."""
-    from spinemocap.simulate import arc_rig, observe, tape_on_back
+    from spinemocap.synth.observe import arc_rig, observe, tape_on_back
 
     rig, layout = arc_rig(), kinesio_layout(9)
     pose = tape_on_back(layout)

@@ -4,7 +4,7 @@ Run: ``python benchmarks/bench_export.py`` (``--frames N`` for the IK trials, de
 markdown tables:
 
 1. writing 1000 frames × 22 dots to C3D, TRC and CSV (median of 5 runs);
-2. IK on synthetic trials (``spinemocap.export.synthetic_spine``): a tape on a lordotic back, the
+2. IK on synthetic trials (``spinemocap.synth.spine_motion``): a tape on a lordotic back, the
    generated S1–L1 spine driven through known intervertebral angles (FE ±8°, LB ±4°, AR ±1.5° per
    level, scaled by the levels' ranges of motion unless "random"), OpenSim forward kinematics for
    the markers, Gaussian noise per coordinate, 5 % missing and 10 % one-view-inferred dots; the first
@@ -26,9 +26,9 @@ from pathlib import Path
 import numpy as np
 
 from spinemocap.export.c3d import write_c3d
-from spinemocap.export.opensim_export import OpenSimOptions, export_opensim
+from spinemocap.export.opensim.export import OpenSimOptions, export_opensim
 from spinemocap.export.prepare import filter_trajectories
-from spinemocap.export.synthetic_spine import synthetic_spine_trial
+from spinemocap.synth.spine_motion import synthetic_spine_trial
 from spinemocap.export.trc import write_trc
 from spinemocap.layout import kinesio_layout
 

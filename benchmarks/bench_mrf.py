@@ -36,20 +36,20 @@ from typing import Any
 
 import numpy as np
 
-from spinemocap.evaluate import VIEW_BINS, evaluate_positions
+from spinemocap.evaluation.tracks import VIEW_BINS, evaluate_positions
 from spinemocap.io.ground_truth import load_ground_truth
 from spinemocap.io.session import open_session
 from spinemocap.layout import TapeLayout
 from spinemocap.pipeline import _gray
-from spinemocap.registry import Registry
-from spinemocap.simulate import arc_rig
+from spinemocap.plugin.registry import Registry
+from spinemocap.synth.observe import arc_rig
 from spinemocap.stages.candidates import CandidateParams, triangulate_candidates
 from spinemocap.stages.detect import detect_frame
 from spinemocap.stages.edges import EdgeParams, select_edges
-from spinemocap.stages.fit import FitProblem
-from spinemocap.stages.fit_sim import BackPose, SimScenario, simulate_fit_problem
-from spinemocap.stages.mrf1 import mrf1_continuous, mrf1_particle_bp
-from spinemocap.stages.template import initialise_template
+from spinemocap.stages.fit.problem import FitProblem
+from spinemocap.synth.fit_problems import BackPose, SimScenario, simulate_fit_problem
+from spinemocap.stages.fit.mrf1 import mrf1_continuous, mrf1_particle_bp
+from spinemocap.stages.fit.template import initialise_template
 from spinemocap.synth import make_capture
 from spinemocap.types import Dots2D, DotStatus, FrameDetections, TapeFit
 

@@ -60,7 +60,7 @@ class FramePipeline:
     """The stages of one configuration, ready to run frames (build one per process)."""
 
     def __init__(self, config: TrackConfig, rig: Rig, layout: TapeLayout, *, tape_detector: Any = None) -> None:
-        from spinemocap.registry import Registry
+        from spinemocap.plugin.registry import Registry
         from spinemocap.stages.candidates import CandidateParams
         from spinemocap.stages.edges import EdgeParams
 
@@ -82,7 +82,7 @@ class FramePipeline:
         from spinemocap.stages.candidates import triangulate_candidates
         from spinemocap.stages.detect import detect_frame
         from spinemocap.stages.edges import select_edges
-        from spinemocap.stages.fit import FitProblem
+        from spinemocap.stages.fit.problem import FitProblem
 
         timings: dict[str, float] = {}
         t0 = time.perf_counter()
@@ -120,7 +120,7 @@ class FramePipeline:
 
 def build_tape_detector(config: TrackConfig, registry: Any = None) -> Any:
     """The configured tape detector, not yet adapted to a session."""
-    from spinemocap.registry import Registry
+    from spinemocap.plugin.registry import Registry
 
     registry = Registry.load() if registry is None else registry
     return _build("tape detector", registry.tape_detectors.get(config.tape_detector).factory,

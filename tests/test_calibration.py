@@ -16,7 +16,7 @@ from spinemocap.errors import CalibrationError, PluginError
 from spinemocap.geometry import Camera, Rig
 from spinemocap.geometry.camera import rodrigues_to_matrix
 from spinemocap.io.calibration import natural_key, read_calibration, rig_to_toml, write_calibration
-from spinemocap.registry import Registry
+from spinemocap.plugin.registry import Registry
 
 
 @pytest.fixture(scope="module")

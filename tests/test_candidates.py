@@ -12,14 +12,14 @@ from hypothesis import strategies as st
 
 from spinemocap.errors import InputError
 from spinemocap.layout import kinesio_layout
-from spinemocap.simulate import SimulatedObservation, arc_rig, observe, tape_on_back
+from spinemocap.synth.observe import SimulatedObservation, arc_rig, observe, tape_on_back
 from spinemocap.stages.candidates import (
     CandidateParams,
     _mutual_best,
     dominated,
     triangulate_candidates,
 )
-from spinemocap.stages.edges_eval import point_dot_ids
+from spinemocap.evaluation.edges import point_dot_ids
 from spinemocap.types import Dots2D, FrameDetections
 
 RIG = arc_rig()

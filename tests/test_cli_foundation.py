@@ -20,7 +20,7 @@ from typer.testing import CliRunner
 from spinemocap import __version__
 from spinemocap.cli.main import app, run
 from spinemocap.errors import EXIT_CODES, LayoutError
-from spinemocap.records import KINDS
+from spinemocap.plugin.records import KINDS
 
 runner = CliRunner()
 

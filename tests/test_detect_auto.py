@@ -20,7 +20,7 @@ from test_detect_drawing import SKIN_RGB, draw_tape
 
 from spinemocap.cli.evaluate_cmd import evaluate_track
 from spinemocap.config import resolve_config
-from spinemocap.evaluate_2d import mask_iou
+from spinemocap.evaluation.detections import mask_iou
 from spinemocap.io.ground_truth import load_ground_truth
 from spinemocap.io.session import open_session
 from spinemocap.synth import make_capture

@@ -14,7 +14,7 @@ from spinemocap_detectors.colour import load_colour_lut, save_colour_lut
 from spinemocap_detectors.dots import CentroidDotDetector
 from test_detect_drawing import SKIN_RGB, draw_tape
 
-from spinemocap.evaluate_2d import mask_iou, match_dots
+from spinemocap.evaluation.detections import mask_iou, match_dots
 from spinemocap.stages.detect import detect_frame
 
 TAPE = ClassicalTapeDetector()

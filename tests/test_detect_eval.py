@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 
 from spinemocap.errors import InputError, PluginError
-from spinemocap.evaluate_2d import evaluate_frames, mask_iou, match_dots
+from spinemocap.evaluation.detections import evaluate_frames, mask_iou, match_dots
 from spinemocap.io.detections import (
     DetectionsMeta,
     build_detections,
     read_detections,
     write_detections,
 )
-from spinemocap.registry import Registry
+from spinemocap.plugin.registry import Registry
 from spinemocap.stages.detect import detect_frame
 from spinemocap.types import Dots2D, FrameDetections
 

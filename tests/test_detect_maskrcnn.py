@@ -17,7 +17,7 @@ from spinemocap_detectors.training_data import (
 from test_detect_drawing import draw_tape
 
 from spinemocap.errors import InputError
-from spinemocap.registry import Registry
+from spinemocap.plugin.registry import Registry
 
 torch = pytest.importorskip("torch")
 pytest.importorskip("torchvision")
@@ -134,7 +134,7 @@ def test_weights_files_are_never_unpickled(tmp_path: Path) -> None:
 def test_refine_edges_moves_a_coarse_mask_onto_the_tape() -> None:
     from spinemocap_detectors.maskrcnn.detector import refine_mask_edges
 
-    from spinemocap.evaluate_2d import mask_iou
+    from spinemocap.evaluation.detections import mask_iou
 
     drawn = draw_tape(colour="blue", seed=2, angle_deg=12.0)
     coarse = cv2.dilate(drawn.mask.astype(np.uint8), np.ones((7, 7), np.uint8))  # 3 px too wide
@@ -147,7 +147,7 @@ def test_refine_edges_moves_a_coarse_mask_onto_the_tape() -> None:
 def test_refine_colour_removes_occluders_lying_on_the_tape() -> None:
     from spinemocap_detectors.maskrcnn.detector import refine_mask_colour, refine_mask_edges
 
-    from spinemocap.evaluate_2d import mask_iou
+    from spinemocap.evaluation.detections import mask_iou
 
     whole = draw_tape(colour="blue", seed=4).mask  # the same tape without the balls
     drawn = draw_tape(colour="blue", seed=4, occluders=12)  # 30 % of it hidden by shaded skin-coloured balls

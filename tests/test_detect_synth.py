@@ -11,7 +11,7 @@ from spinemocap_detectors.dots import CentroidDotDetector
 from typer.testing import CliRunner
 
 from spinemocap.cli.main import app
-from spinemocap.evaluate_2d import evaluate_frames
+from spinemocap.evaluation.detections import evaluate_frames
 from spinemocap.io.detections import read_detections
 from spinemocap.io.ground_truth import load_ground_truth
 from spinemocap.io.session import open_session

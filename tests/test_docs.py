@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from spinemocap.errors import EXIT_CODES
-from spinemocap.hookspecs import HOOK_NAMES
+from spinemocap.plugin.hookspecs import HOOK_NAMES
 from spinemocap.layout import EDGE_KINDS, kinesio_layout
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from spinemocap_detectors.dots import CentroidDotDetector
 
-from spinemocap.evaluate_2d import match_dots
+from spinemocap.evaluation.detections import match_dots
 from spinemocap.geometry import tangent_basis
 from spinemocap.io.calibration import read_calibration
 from spinemocap.io.ground_truth import GroundTruth, load_ground_truth

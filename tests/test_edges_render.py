@@ -7,16 +7,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from spinemocap.evaluate_2d import match_dots
+from spinemocap.evaluation.detections import match_dots
 from spinemocap.io.calibration import read_calibration
 from spinemocap.io.ground_truth import load_ground_truth
 from spinemocap.io.layout_file import resolve_layout
 from spinemocap.io.session import open_session
-from spinemocap.registry import Registry
+from spinemocap.plugin.registry import Registry
 from spinemocap.stages.candidates import triangulate_candidates
 from spinemocap.stages.detect import detect_frame
 from spinemocap.stages.edges import select_edges
-from spinemocap.stages.edges_eval import point_dot_ids, score_edges
+from spinemocap.evaluation.edges import point_dot_ids, score_edges
 
 pytestmark = pytest.mark.render
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from spinemocap.evaluate import evaluate_positions
+from spinemocap.evaluation.tracks import evaluate_positions
 from spinemocap.layout import kinesio_layout
-from spinemocap.simulate import tape_on_back
+from spinemocap.synth.observe import tape_on_back
 from spinemocap.stages.temporal import fill_gaps
 from spinemocap.types import DotStatus
 

@@ -12,11 +12,11 @@ import pytest
 from typer.testing import CliRunner
 
 from spinemocap.cli.main import app
-from spinemocap.export.synthetic_spine import synthetic_spine_trial
+from spinemocap.synth.spine_motion import synthetic_spine_trial
 from spinemocap.io.track import FrameRecord, Track, make_meta, write_track
 from spinemocap.layout import kinesio_layout
-from spinemocap.registry import Registry
-from spinemocap.simulate import arc_rig
+from spinemocap.plugin.registry import Registry
+from spinemocap.synth.observe import arc_rig
 from spinemocap.types import DotStatus, Trajectories
 
 LAYOUT = kinesio_layout(9)
@@ -56,7 +56,7 @@ def test_every_file_exporter_round_trips(name: str, tmp_path: Path) -> None:
         np.testing.assert_allclose(back[present], mm[present], atol=1e-3)
     elif name == "trc":
         from spinemocap.export.axes import from_opensim
-        from spinemocap.export.opensim_util import import_opensim
+        from spinemocap.export.opensim.util import import_opensim
 
         opensim = import_opensim()
 

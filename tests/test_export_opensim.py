@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 
 from spinemocap.errors import ExportError, UsageError
-from spinemocap.export.opensim_export import OpenSimExport, OpenSimOptions, export_opensim
-from spinemocap.export.opensim_ik import IkSettings, intervertebral_angles, run_ik, status_weights
-from spinemocap.export.opensim_model import coordinate_names, coupling_ratios, generate_spine_model
-from spinemocap.export.opensim_util import frame_in_ground, import_opensim, quiet_opensim
-from spinemocap.export.spine_geometry import SpineGeometry, generated_geometry
-from spinemocap.export.spine_levels import default_levels
-from spinemocap.export.synthetic_spine import (
+from spinemocap.export.opensim.export import OpenSimExport, OpenSimOptions, export_opensim
+from spinemocap.export.opensim.ik import IkSettings, intervertebral_angles, run_ik, status_weights
+from spinemocap.export.opensim.model import coordinate_names, coupling_ratios, generate_spine_model
+from spinemocap.export.opensim.util import frame_in_ground, import_opensim, quiet_opensim
+from spinemocap.export.opensim.spine_geometry import SpineGeometry, generated_geometry
+from spinemocap.export.opensim.spine_levels import default_levels
+from spinemocap.synth.spine_motion import (
     SyntheticSpineTrial,
     lordotic_tape,
     synthetic_spine_trial,
@@ -184,7 +184,7 @@ def test_status_weights_downweight_inferred_dots() -> None:
 
 def test_bruno_style_user_model_matches_the_generated_one(trial: SyntheticSpineTrial, exported: OpenSimExport, tmp_path: Path) -> None:
     from spinemocap.export.axes import to_opensim
-    from spinemocap.export.opensim_export import reference_points
+    from spinemocap.export.opensim.export import reference_points
 
     traj = trial.trajectories
     reference, _ = reference_points(traj, to_opensim(traj.positions_m, "z"), LAYOUT, (0, 20))

@@ -14,15 +14,15 @@ from spinemocap.export.prepare import (
     parse_frame_range,
     select_frames,
 )
-from spinemocap.export.spine_geometry import generated_geometry, row_arcs_to_bodies
-from spinemocap.export.spine_levels import (
+from spinemocap.export.opensim.spine_geometry import generated_geometry, row_arcs_to_bodies
+from spinemocap.export.opensim.spine_levels import (
     default_levels,
     is_torso,
     level_of_body,
     motion_of_coordinate,
     parse_levels,
 )
-from spinemocap.export.synthetic_spine import lordotic_tape
+from spinemocap.synth.spine_motion import lordotic_tape
 from spinemocap.export.tape_geometry import (
     complete_reference,
     kabsch,

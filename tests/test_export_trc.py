@@ -9,7 +9,7 @@ import pytest
 
 from spinemocap.errors import ExportError
 from spinemocap.export.axes import to_opensim
-from spinemocap.export.opensim_util import import_opensim
+from spinemocap.export.opensim.util import import_opensim
 from spinemocap.export.trc import write_trc
 from spinemocap.layout import kinesio_layout
 from spinemocap.types import DotStatus, Trajectories

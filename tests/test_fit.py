@@ -1,7 +1,7 @@
 """Shared fitting code: the problem value, the energies (PBP and LM forms agree), projection, curves.
 
 Ground truth: closed forms (a circular arc's length and frame), finite differences (gradients and
-Jacobians), :class:`spinemocap.geometry.Rig` (projection) and :func:`spinemocap.simulate.tape_on_back`.
+Jacobians), :class:`spinemocap.geometry.Rig` (projection) and :func:`spinemocap.synth.observe.tape_on_back`.
 """
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ import pytest
 
 from spinemocap.errors import InputError
 from spinemocap.layout import kinesio_layout
-from spinemocap.simulate import arc_rig, tape_on_back
-from spinemocap.stages.fit import (
+from spinemocap.synth.observe import arc_rig, tape_on_back
+from spinemocap.stages.fit.problem import (
     Mrf1Weights,
     edge_geometry,
     edge_normals,
@@ -24,13 +24,13 @@ from spinemocap.stages.fit import (
     mrf1_pairwise_outer,
     up_vector,
 )
-from spinemocap.stages.fit_curve import fit_curve
-from spinemocap.stages.fit_image import build_image_cost
-from spinemocap.stages.fit_lm import minimise, psd_2x2
-from spinemocap.stages.fit_project import Projector
-from spinemocap.stages.fit_sim import BackPose, SimScenario, simulate_fit_problem, surface_points
-from spinemocap.stages.mrf1 import _assign, _Mrf1Objective
-from spinemocap.stages.mrf2 import Mrf2Weights, _Mrf2Objective, _setup, associate_blobs
+from spinemocap.stages.fit.curve import fit_curve
+from spinemocap.stages.fit.image_cost import build_image_cost
+from spinemocap.optim.lm import minimise, psd_2x2
+from spinemocap.geometry.projector import Projector
+from spinemocap.synth.fit_problems import BackPose, SimScenario, simulate_fit_problem, surface_points
+from spinemocap.stages.fit.mrf1 import _assign, _Mrf1Objective
+from spinemocap.stages.fit.mrf2 import Mrf2Weights, _Mrf2Objective, _setup, associate_blobs
 
 LAYOUT = kinesio_layout(9)
 RIG = arc_rig(6, size_px=(816, 533), focal_px=1000.0)

@@ -28,7 +28,7 @@ from spinemocap.geometry import Rig
 from spinemocap.io.calibration import read_calibration
 from spinemocap.io.layout_file import layout_from_json_text, read_layout_file
 from spinemocap.layout import TapeLayout
-from spinemocap.registry import Registry
+from spinemocap.plugin.registry import Registry
 
 # SPINEMOCAP_FUZZ_EXAMPLES=5000 pytest tests/test_fuzz.py fuzzes harder (CI: 150 per test).
 FUZZ = settings(max_examples=int(os.environ.get("SPINEMOCAP_FUZZ_EXAMPLES", "150")), deadline=None,

@@ -31,7 +31,7 @@ from spinemocap.io.layout_file import (
     resolve_layout,
 )
 from spinemocap.layout import EDGE_KINDS, EdgeKind, TapeLayout, kinesio_layout
-from spinemocap.registry import Registry
+from spinemocap.plugin.registry import Registry
 
 DIAGONAL_MM = math.hypot(7.5, 22.0)  # 2-hole dot to the nearer 3-hole dots: 23.24 mm
 FAR_DIAGONAL_MM = math.hypot(22.5, 22.0)  # 2-hole dot to the far 3-hole dot: 31.47 mm

@@ -14,7 +14,7 @@ import pytest
 from spinemocap.errors import LayoutError, PluginError
 from spinemocap.io.layout_file import resolve_layout
 from spinemocap.layout import EDGE_KINDS
-from spinemocap.registry import Registry
+from spinemocap.plugin.registry import Registry
 
 DIST: Distribution | None
 try:

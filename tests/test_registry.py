@@ -15,19 +15,20 @@ from pathlib import Path
 
 import pytest
 
-from spinemocap import hookspecs, plugins
+from spinemocap.plugin import hookspecs
+from spinemocap.plugin import manager as plugins
 from spinemocap.errors import PluginError
-from spinemocap.hookspecs import hookimpl
+from spinemocap.plugin.hookspecs import hookimpl
 from spinemocap.layout import TapeLayout, kinesio_layout
-from spinemocap.plugins import BUILTIN_PLUGINS, get_plugin_manager
-from spinemocap.records import KINDS, LayoutPlugin, SolverPlugin
-from spinemocap.registry import Registry
+from spinemocap.plugin.manager import BUILTIN_PLUGINS, get_plugin_manager
+from spinemocap.plugin.records import KINDS, LayoutPlugin, SolverPlugin
+from spinemocap.plugin.registry import Registry
 
 PLUGIN_SOURCE = {
     "fake_tapes": """
-        from spinemocap.hookspecs import hookimpl
+        from spinemocap.plugin.hookspecs import hookimpl
         from spinemocap.layout import kinesio_layout
-        from spinemocap.records import LayoutPlugin, SolverPlugin
+        from spinemocap.plugin.records import LayoutPlugin, SolverPlugin
 
         @hookimpl
         def spinemocap_layouts():
@@ -41,15 +42,15 @@ PLUGIN_SOURCE = {
             ]
     """,
     "fake_dup": """
-        from spinemocap.hookspecs import hookimpl
-        from spinemocap.records import LayoutPlugin
+        from spinemocap.plugin.hookspecs import hookimpl
+        from spinemocap.plugin.records import LayoutPlugin
 
         @hookimpl
         def spinemocap_layouts():
             return [LayoutPlugin("kinesio-5cm", factory=lambda rows=None: None)]
     """,
     "fake_misspelt": """
-        from spinemocap.hookspecs import hookimpl
+        from spinemocap.plugin.hookspecs import hookimpl
 
         @hookimpl
         def spinemocap_layout():  # misspelt: the hook is spinemocap_layouts
@@ -176,7 +177,7 @@ def test_missing_optional_dependency_suggests_the_extra(monkeypatch: pytest.Monk
     class TorchThing:
         @hookimpl
         def spinemocap_dot_detectors(self) -> list[object]:
-            from spinemocap.records import DotDetectorPlugin
+            from spinemocap.plugin.records import DotDetectorPlugin
 
             return [DotDetectorPlugin("cnn", factory=object, requires=("torch",))]
 

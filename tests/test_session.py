@@ -11,7 +11,7 @@ import pytest
 from spinemocap.errors import SessionError
 from spinemocap.io.calibration import write_calibration
 from spinemocap.io.session import FrameReadError, open_session
-from spinemocap.simulate import arc_rig
+from spinemocap.synth.observe import arc_rig
 
 
 def make_session(root: Path, *, n_frames: int = 3, size: tuple[int, int] = (64, 48), cams: int = 3,

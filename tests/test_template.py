@@ -1,7 +1,7 @@
 """Template initialisation: correct rows and sides from every cue, against simulated ground truth.
 
 A labelling is correct when every placed dot is nearer its own true dot than any other (no row
-shift, no left/right swap). Frames are simulated (:mod:`spinemocap.stages.fit_sim`) on a small rig.
+shift, no left/right swap). Frames are simulated (:mod:`spinemocap.synth.fit_problems`) on a small rig.
 """
 
 from __future__ import annotations
@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from spinemocap.layout import kinesio_layout
-from spinemocap.simulate import arc_rig
-from spinemocap.stages.fit_sim import BackPose, SimScenario, simulate_fit_problem
-from spinemocap.stages.template import TemplateParams, initialise_template
+from spinemocap.synth.observe import arc_rig
+from spinemocap.synth.fit_problems import BackPose, SimScenario, simulate_fit_problem
+from spinemocap.stages.fit.template import TemplateParams, initialise_template
 from spinemocap.types import DotStatus, TapeFit
 
 LAYOUT = kinesio_layout(9)

@@ -10,7 +10,7 @@ import pytest
 from spinemocap.errors import TrackFileError
 from spinemocap.io.track import FrameRecord, Track, make_meta, read_track, write_track
 from spinemocap.layout import kinesio_layout
-from spinemocap.simulate import arc_rig
+from spinemocap.synth.observe import arc_rig
 
 
 def small_track(n_frames: int = 4) -> Track:

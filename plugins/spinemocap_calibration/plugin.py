@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from spinemocap.hookspecs import hookimpl
-from spinemocap.records import CalibrationReaderPlugin
+from spinemocap.plugin.hookspecs import hookimpl
+from spinemocap.plugin.records import CalibrationReaderPlugin
 from spinemocap_calibration.anipose import AniposeTomlReader
 
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from spinemocap.hookspecs import hookimpl
-from spinemocap.records import DotDetectorPlugin, TapeDetectorPlugin
+from spinemocap.plugin.hookspecs import hookimpl
+from spinemocap.plugin.records import DotDetectorPlugin, TapeDetectorPlugin
 
 
 def _classical(**options: Any) -> Any:

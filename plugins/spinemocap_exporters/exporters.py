@@ -51,7 +51,7 @@ class OpenSimExporter:
     """Spine model + inverse kinematics into the folder ``out``.
 
     Options: ``layout`` (required), ``progress`` (callback), and every field of
-    :class:`spinemocap.export.opensim_export.OpenSimOptions` (``model_path``, ``levels``,
+    :class:`spinemocap.export.opensim.export.OpenSimOptions` (``model_path``, ``levels``,
     ``reference``, ``spine_dof``, ``regularisation_scale``, ``marker_noise_mm``, ``skin_depth_m``,
     ``status_weights``, ``accuracy``, ``plots``).
     """
@@ -62,7 +62,7 @@ class OpenSimExporter:
     def export(self, trajectories: Trajectories, out: Path, **options: Any) -> list[Path]:
         from dataclasses import fields
 
-        from spinemocap.export.opensim_export import OpenSimOptions, export_opensim
+        from spinemocap.export.opensim.export import OpenSimOptions, export_opensim
 
         allowed = {f.name for f in fields(OpenSimOptions)} | {"layout", "progress"}
         merged = _merge(_merge({}, self.defaults, allowed, "opensim"), options, allowed, "opensim")

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from spinemocap.hookspecs import hookimpl
-from spinemocap.records import ExporterPlugin
+from spinemocap.plugin.hookspecs import hookimpl
+from spinemocap.plugin.records import ExporterPlugin
 
 
 def _c3d(**options: Any) -> Any:

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from spinemocap.hookspecs import hookimpl
+from spinemocap.plugin.hookspecs import hookimpl
 from spinemocap.layout import TapeLayout, kinesio_layout
-from spinemocap.records import LayoutPlugin
+from spinemocap.plugin.records import LayoutPlugin
 
 
 def kinesio_5cm(rows: int | None = None) -> TapeLayout:

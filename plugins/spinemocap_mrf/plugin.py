@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from spinemocap.hookspecs import hookimpl
-from spinemocap.records import MrfPlugin
+from spinemocap.plugin.hookspecs import hookimpl
+from spinemocap.plugin.records import MrfPlugin
 
 
 def _make_pbp(**options: object) -> object:

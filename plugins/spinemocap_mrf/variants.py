@@ -1,7 +1,7 @@
 """The built-in MRF variants: ``pbp`` (the paper's particle BP) and ``fast`` (continuous).
 
 Both run the same stages on the same energies (``spinemocap.stages``): template initialisation
-with the row-offset search (:mod:`~spinemocap.stages.template`), MRF1, MRF2, then support/status
+with the row-offset search (:mod:`~spinemocap.stages.fit.template`), MRF1, MRF2, then support/status
 labelling and sanity checks. They differ in the optimiser:
 
 * ``pbp`` — MRF1 and MRF2 by max-product particle belief propagation (slice sampling, mobility
@@ -13,7 +13,7 @@ labelling and sanity checks. They differ in the optimiser:
 ``energies`` of the returned fit: ``template_cost``, ``template_margin`` (runner-up minus chosen
 hypothesis: small = ambiguous frame), ``template_source`` (0 search, 1 warm, 2 plain),
 ``row_offset`` (layout row of the anchor row cluster), ``mrf1*``, ``mrf2``, ``fit_ok`` (1/0) and
-``fit_failure`` (:mod:`spinemocap.stages.fit_checks` codes).
+``fit_failure`` (:mod:`spinemocap.stages.fit.checks` codes).
 """
 
 from __future__ import annotations
@@ -27,13 +27,13 @@ from typing import Any
 import numpy as np
 
 from spinemocap.geometry import Rig
-from spinemocap.stages.fit import FitProblem
-from spinemocap.stages.fit_checks import NOTHING_TO_FIT, check_fit
-from spinemocap.stages.fit_labels import label_fit, missing_fit
-from spinemocap.stages.fit_project import Projector
-from spinemocap.stages.mrf1 import Mrf1Params, Mrf1Result, mrf1_continuous, mrf1_particle_bp
-from spinemocap.stages.mrf2 import Mrf2Params, Mrf2Result, mrf2_continuous, mrf2_particle_bp
-from spinemocap.stages.template import TemplateParams, initialise_template, supporting_cloud
+from spinemocap.stages.fit.problem import FitProblem
+from spinemocap.stages.fit.checks import NOTHING_TO_FIT, check_fit
+from spinemocap.stages.fit.labels import label_fit, missing_fit
+from spinemocap.geometry.projector import Projector
+from spinemocap.stages.fit.mrf1 import Mrf1Params, Mrf1Result, mrf1_continuous, mrf1_particle_bp
+from spinemocap.stages.fit.mrf2 import Mrf2Params, Mrf2Result, mrf2_continuous, mrf2_particle_bp
+from spinemocap.stages.fit.template import TemplateParams, initialise_template, supporting_cloud
 from spinemocap.types import TapeFit
 from spinemocap_mrf.options import from_options
 

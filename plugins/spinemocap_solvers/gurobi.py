@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from spinemocap.errors import PluginError
-from spinemocap.lp import BinaryProgram, LpResult, LpStatus
+from spinemocap.optim.lp import BinaryProgram, LpResult, LpStatus
 from spinemocap_solvers.common import split_rows, trivial_result, validate_limits
 
 SIZE_LIMIT_ERRNO = 10010  # GRB.Error.SIZE_LIMIT_EXCEEDED
@@ -38,7 +38,7 @@ def availability() -> str | None:
 
 
 class GurobiSolver:
-    """Solve :class:`~spinemocap.lp.BinaryProgram` with Gurobi.
+    """Solve :class:`~spinemocap.optim.lp.BinaryProgram` with Gurobi.
 
     Parameters
     ----------

@@ -7,12 +7,12 @@ from typing import Any
 
 import numpy as np
 
-from spinemocap.lp import BinaryProgram, LpResult, LpStatus
+from spinemocap.optim.lp import BinaryProgram, LpResult, LpStatus
 from spinemocap_solvers.common import trivial_result, validate_limits
 
 
 class HighsSolver:
-    """Solve :class:`~spinemocap.lp.BinaryProgram` with HiGHS (``highspy``).
+    """Solve :class:`~spinemocap.optim.lp.BinaryProgram` with HiGHS (``highspy``).
 
     Parameters
     ----------
@@ -53,7 +53,7 @@ class HighsSolver:
 
     def solve(self, problem: BinaryProgram, *, time_limit_s: float, mip_gap: float) -> LpResult:
         """Solve ``problem`` within ``time_limit_s`` to relative gap ``mip_gap``; never raises for
-        infeasible problems or time limits (see :class:`~spinemocap.lp.LpStatus`)."""
+        infeasible problems or time limits (see :class:`~spinemocap.optim.lp.LpStatus`)."""
         validate_limits(time_limit_s, mip_gap)
         start = time.perf_counter()
         trivial = trivial_result(problem)

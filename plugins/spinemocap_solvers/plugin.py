@@ -8,8 +8,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from spinemocap.hookspecs import hookimpl
-from spinemocap.records import SolverPlugin
+from spinemocap.plugin.hookspecs import hookimpl
+from spinemocap.plugin.records import SolverPlugin
 
 DEFAULT_SOLVER = "highs"
 

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from spinemocap.errors import PluginError
-from spinemocap.lp import BinaryProgram, LpResult, LpStatus
+from spinemocap.optim.lp import BinaryProgram, LpResult, LpStatus
 from spinemocap_solvers.common import trivial_result, validate_limits
 
 # Option names for (time limit in s, relative MIP gap) of solvers reached through ``solver.options``.
@@ -32,7 +32,7 @@ _LIMIT_OPTIONS: dict[str, tuple[str, str]] = {
 
 
 class PyomoSolver:
-    """Solve :class:`~spinemocap.lp.BinaryProgram` through a Pyomo model.
+    """Solve :class:`~spinemocap.optim.lp.BinaryProgram` through a Pyomo model.
 
     Parameters
     ----------
@@ -92,7 +92,7 @@ class PyomoSolver:
         return model
 
     def solve(self, problem: BinaryProgram, *, time_limit_s: float, mip_gap: float) -> LpResult:
-        """Build the Pyomo model and solve it; statuses as :class:`~spinemocap.lp.LpStatus`."""
+        """Build the Pyomo model and solve it; statuses as :class:`~spinemocap.optim.lp.LpStatus`."""
         validate_limits(time_limit_s, mip_gap)
         start = time.perf_counter()
         trivial = trivial_result(problem)

@@ -23,8 +23,8 @@ def demo(
     from spinemocap.cli.progress import progress_bar
     from spinemocap.cli.track_cmd import summary_lines
     from spinemocap.config import FrameRange, resolve_config
-    from spinemocap.evaluate import format_evaluation
-    from spinemocap.registry import Registry
+    from spinemocap.evaluation.tracks import format_evaluation
+    from spinemocap.plugin.registry import Registry
     from spinemocap.synth import make_capture
     from spinemocap.tracking import Progress, run_track
 

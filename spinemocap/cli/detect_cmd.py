@@ -30,7 +30,7 @@ def parse_options(pairs: list[str] | None, what: str) -> dict[str, Any]:
 
 def build_detector(kind: str, name: str, options: dict[str, Any]) -> Any:
     """Build a tape or dot detector from the registry; bad options are a usage error."""
-    from spinemocap.registry import Registry
+    from spinemocap.plugin.registry import Registry
 
     registry = Registry.load()
     record = registry.tape_detectors.get(name) if kind == "tape" else registry.dot_detectors.get(name)

@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 
 from spinemocap.errors import TrackFileError
-from spinemocap.evaluate import Evaluation, evaluate_positions, format_evaluation
+from spinemocap.evaluation.tracks import Evaluation, evaluate_positions, format_evaluation
 from spinemocap.io.atomic import write_text_atomic
 from spinemocap.io.track import Track, read_track
 

@@ -57,9 +57,9 @@ def export(
         select_frames,
         with_up_axis,
     )
-    from spinemocap.export.spine_levels import parse_levels
+    from spinemocap.export.opensim.spine_levels import parse_levels
     from spinemocap.io.track import read_track
-    from spinemocap.registry import Registry
+    from spinemocap.plugin.registry import Registry
 
     jobs: list[tuple[str, Path, dict[str, Any]]] = []
     if units not in ("mm", "m"):

@@ -17,7 +17,7 @@ def inspect(
     overlays: Annotated[int, typer.Option(help="Number of frames to overlay.")] = 6,
 ) -> None:
     """Write reprojected-dot overlays, trajectory/residual/status plots and report.html."""
-    from spinemocap.inspect_track import inspect as run
+    from spinemocap.evaluation.inspect import inspect as run
 
     report = run(read_track(track), out, session=session, n_overlays=overlays)
     typer.echo(f"wrote {report}")

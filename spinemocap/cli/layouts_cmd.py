@@ -9,7 +9,7 @@ import typer
 
 from spinemocap.errors import UsageError
 from spinemocap.io.layout_file import resolve_layout
-from spinemocap.registry import Registry
+from spinemocap.plugin.registry import Registry
 
 
 def layouts(
@@ -38,7 +38,7 @@ def layouts(
     for label, row, (x, y) in zip(layout.labels, layout.rows, layout.xy_mm, strict=True):
         typer.echo(f"{label:<8} {row:>4} {x:>8.2f} {y:>8.2f}")
     if png is not None:
-        from spinemocap.plotting import plot_layout
+        from spinemocap.evaluation.plotting import plot_layout
 
         try:
             plot_layout(layout, png)

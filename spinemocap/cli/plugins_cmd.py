@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from spinemocap.registry import Registry
+from spinemocap.plugin.registry import Registry
 
 
 def plugins() -> None:

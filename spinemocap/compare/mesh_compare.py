@@ -24,7 +24,7 @@ from spinemocap.compare.mesh_registration import (
     register_points,
 )
 from spinemocap.errors import InputError
-from spinemocap.evaluate import ErrorStats
+from spinemocap.evaluation.tracks import ErrorStats
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]

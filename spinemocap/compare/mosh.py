@@ -40,7 +40,7 @@ from numpy.typing import NDArray
 
 from spinemocap.compare.mesh_file import MeshSequence
 from spinemocap.compare.mesh_registration import propagate, register_points
-from spinemocap.evaluate import ErrorStats
+from spinemocap.evaluation.tracks import ErrorStats
 
 FloatArray = NDArray[np.float64]
 

@@ -30,7 +30,7 @@ from spinemocap.compare.planes import (
     plane_baseline,
 )
 from spinemocap.errors import SpinemocapError
-from spinemocap.evaluate import Evaluation
+from spinemocap.evaluation.tracks import Evaluation
 
 ProgressFn = Callable[[str], None]
 OCCLUSION_PRESETS: tuple[str, ...] = ("none", "moderate", "heavy")
@@ -123,7 +123,7 @@ def _track(session: Path, n_frames: int, config_values: dict[str, Any]) -> tuple
 
 def _train_colour_model(work: Path, preset: str, seed: int) -> Path:
     """Train the classical detector's tape-colour model on a 4-frame unoccluded capture (seed + 1000)."""
-    from spinemocap.registry import Registry
+    from spinemocap.plugin.registry import Registry
     from spinemocap.synth import make_capture
 
     train = work / "colour-training"

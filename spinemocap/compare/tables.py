@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from spinemocap.compare.paper import PaperResults
-from spinemocap.evaluate import VIEW_BINS
+from spinemocap.evaluation.tracks import VIEW_BINS
 from spinemocap.io.atomic import write_atomic, write_text_atomic
 
 PAPER_PLANES_MM = {1: 37.67, 2: 21.89, 3: 10.29}

@@ -28,7 +28,7 @@ from spinemocap.compare.planes import (
     plane_baseline,
 )
 from spinemocap.errors import InputError, UsageError
-from spinemocap.evaluate import ErrorStats, Evaluation
+from spinemocap.evaluation.tracks import ErrorStats, Evaluation
 from spinemocap.io.track import Track
 from spinemocap.types import DotStatus
 

@@ -20,7 +20,7 @@ __all__ = ["OpenSimExport", "OpenSimOptions", "export_opensim", "write_c3d", "wr
 
 def __getattr__(name: str) -> Any:
     if name in ("OpenSimExport", "OpenSimOptions", "export_opensim"):
-        from spinemocap.export import opensim_export
+        from spinemocap.export.opensim import export as opensim_export
 
         return getattr(opensim_export, name)
     raise AttributeError(name)

@@ -57,7 +57,7 @@ def write_calibration(rig: Rig, path: str | Path, *, metadata: dict[str, object]
 def read_calibration(path: str | Path, *, reader: str | None = None,
                      translation_unit: TranslationUnit = "m", registry: object | None = None) -> Rig:
     """Read a calibration with the reader plugin ``reader`` or the one claiming the file's suffix."""
-    from spinemocap.registry import Registry
+    from spinemocap.plugin.registry import Registry
 
     path = Path(path)
     if not path.is_file():

@@ -81,7 +81,7 @@ def layout_to_json(layout: TapeLayout) -> str:
 
 def resolve_layout(name_or_path: str, *, rows: int | None = None, registry: object | None = None) -> TapeLayout:
     """A layout by plugin name, or from a JSON file path (anything ending in .json or existing)."""
-    from spinemocap.registry import Registry
+    from spinemocap.plugin.registry import Registry
 
     if name_or_path.endswith(".json") or Path(name_or_path).is_file():
         if rows is not None:

@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from spinemocap.geometry import Camera, tangent_basis
-from spinemocap.protocols import DotDetector, TapeDetector
+from spinemocap.plugin.protocols import DotDetector, TapeDetector
 from spinemocap.types import Dots2D, FrameDetections
 
 Image = NDArray[np.uint8]

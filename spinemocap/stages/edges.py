@@ -1,6 +1,6 @@
 """Edge cloud and edge selection by a binary linear program (DESIGN.md §2.4–2.5).
 
-The exact program is in :mod:`spinemocap.stages.lp_edges` and ``docs/edge_selection.md``. Two
+The exact program is in :mod:`spinemocap.stages.edge_program` and ``docs/edge_selection.md``. Two
 ways to settle the edge count are offered:
 
 * ``edge_count="maximise"`` (default): one solve that rewards every selected edge, with the edge
@@ -24,9 +24,9 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from spinemocap.layout import TapeLayout
-from spinemocap.lp import BinaryProgram, LpResult, LpStatus
-from spinemocap.protocols import LpSolver
-from spinemocap.stages.lp_edges import EdgeProgram, build_edge_program
+from spinemocap.optim.lp import BinaryProgram, LpResult, LpStatus
+from spinemocap.plugin.protocols import LpSolver
+from spinemocap.stages.edge_program import EdgeProgram, build_edge_program
 from spinemocap.types import CandidatePoints, EdgeSelection
 
 IntArray = NDArray[np.int64]

@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 
 from spinemocap.errors import UsageError
 from spinemocap.geometry import Camera, Rig
-from spinemocap.simulate import look_at_camera
+from spinemocap.synth.observe import look_at_camera
 
 FloatArray = NDArray[np.float64]
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from spinemocap.errors import LayoutError
-from spinemocap.hookspecs import hookimpl
+from spinemocap.plugin.hookspecs import hookimpl
 from spinemocap.layout import TapeLayout
-from spinemocap.records import LayoutPlugin
+from spinemocap.plugin.records import LayoutPlugin
 
 NAME = "kinesio-7.5cm-wide"
 PITCH_MM = 22.0

@@ -19,7 +19,7 @@ from importlib.metadata import entry_points
 
 import pluggy
 
-from spinemocap import hookspecs
+from spinemocap.plugin import hookspecs
 from spinemocap.errors import PluginError
 
 BUILTIN_PLUGINS: tuple[str, ...] = (

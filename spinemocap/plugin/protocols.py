@@ -10,7 +10,7 @@ from numpy.typing import NDArray
 
 if TYPE_CHECKING:
     from spinemocap.geometry import Rig
-    from spinemocap.lp import BinaryProgram, LpResult
+    from spinemocap.optim.lp import BinaryProgram, LpResult
     from spinemocap.types import Dots2D, Trajectories
 
 

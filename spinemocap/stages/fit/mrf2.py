@@ -4,7 +4,7 @@ Nodes are the dots' 3D positions (mm), edges only the solid ones (transverse and
 With ``Φ_c`` the projection into camera ``c``, ``V_cs`` whether dot ``s`` faces camera ``c`` (within
 ``max_view_angle_deg`` of its normal, in the image), ``K_cs`` whether the tape mask covers the hole
 and a ring around it in that camera (:func:`clean_views`; an occluder or the tape's edge next to
-the hole would bias the image terms) and ``I_c`` the image cost of :mod:`spinemocap.stages.fit_image`::
+the hole would bias the image terms) and ``I_c`` the image cost of :mod:`spinemocap.stages.fit.image_cost`::
 
     E = Σ_s Σ_c [ V_cs K_cs θ_I I_c(Φ_c(x_s)) + V_cs θ_b ρ(‖Φ_c(x_s) − b_cs‖) ]
       + Σ_st [ θ5 Σ_c U_cst (I_c(Φ_c(x_s)) + I_c(Φ_c(x_t)) − 2 I_c(Φ_c(m_st)))
@@ -39,18 +39,18 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 
-from spinemocap.stages.fit import EdgeGeometry, FitProblem, edge_geometry, edge_normals
-from spinemocap.stages.fit_frames import local_frames
-from spinemocap.stages.fit_image import ImageCost, build_image_cost, values_at
-from spinemocap.stages.fit_lm import (
+from spinemocap.stages.fit.problem import EdgeGeometry, FitProblem, edge_geometry, edge_normals
+from spinemocap.stages.fit.frames import local_frames
+from spinemocap.stages.fit.image_cost import ImageCost, build_image_cost, values_at
+from spinemocap.optim.lm import (
     block_indices,
     minimise,
     psd_2x2,
     scatter_gradient,
     scatter_hessian,
 )
-from spinemocap.stages.fit_pbp import ParticleBP, PbpSchedule
-from spinemocap.stages.fit_project import Projector, focal_px
+from spinemocap.optim.pbp import ParticleBP, PbpSchedule
+from spinemocap.geometry.projector import Projector, focal_px
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]

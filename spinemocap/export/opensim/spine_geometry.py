@@ -5,7 +5,7 @@ frame) and the levels it spans (caudal first, ``levels[0]`` under row 1, ``level
 last row):
 
 * **level centres** along the tape: ``σ_k = L · P_k / P_K`` with ``P_k`` the cumulative nominal
-  pitch (:data:`~spinemocap.export.spine_levels.PITCH_MM`) from ``levels[0]`` to ``levels[k]``, so
+  pitch (:data:`~spinemocap.export.opensim.spine_levels.PITCH_MM`) from ``levels[0]`` to ``levels[k]``, so
   the model's segment lengths are the nominal ones scaled by ``L / P_K`` (``scale``);
 * **joints** between levels ``k−1`` and ``k`` at arc ``j_k = (σ_{k−1} + σ_k) / 2`` and depth
   ``skin_depth_m`` (times ``scale``) anterior of the tape midline: ``J_k = C(j_k) + d · X(j_k)``;
@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from spinemocap.export.spine_levels import BODY_NAMES, PITCH_MM, check_levels, joint_name
+from spinemocap.export.opensim.spine_levels import BODY_NAMES, PITCH_MM, check_levels, joint_name
 from spinemocap.export.tape_geometry import TapeShape
 from spinemocap.layout import TapeLayout
 

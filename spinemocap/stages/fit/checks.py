@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from spinemocap.layout import EDGE_KINDS, TapeLayout
-from spinemocap.stages.fit_frames import local_frames
+from spinemocap.stages.fit.frames import local_frames
 
 FloatArray = NDArray[np.float64]
 

@@ -36,26 +36,26 @@ from numpy.typing import NDArray
 
 from spinemocap.errors import ExportError, UsageError
 from spinemocap.export.axes import to_opensim
-from spinemocap.export.opensim_files import (
+from spinemocap.export.opensim.files import (
     plot_angles,
     plot_marker_errors,
     write_ik_setup,
     write_model,
     write_storage,
 )
-from spinemocap.export.opensim_ik import (
+from spinemocap.export.opensim.ik import (
     DEFAULT_STATUS_WEIGHTS,
     IkResult,
     IkSettings,
     run_ik,
     status_weights,
 )
-from spinemocap.export.opensim_model import SPINE_DOFS, coordinate_names, generate_spine_model
-from spinemocap.export.opensim_user_model import attach_tape_markers, spine_joints
-from spinemocap.export.opensim_util import import_opensim, quiet_opensim
+from spinemocap.export.opensim.model import SPINE_DOFS, coordinate_names, generate_spine_model
+from spinemocap.export.opensim.user_model import attach_tape_markers, spine_joints
+from spinemocap.export.opensim.util import import_opensim, quiet_opensim
 from spinemocap.export.prepare import check_layout, present_mask
-from spinemocap.export.spine_geometry import DEFAULT_SKIN_DEPTH_M, generated_geometry
-from spinemocap.export.spine_levels import (
+from spinemocap.export.opensim.spine_geometry import DEFAULT_SKIN_DEPTH_M, generated_geometry
+from spinemocap.export.opensim.spine_levels import (
     LEVELS,
     ROM_DEG,
     check_levels,

@@ -6,7 +6,7 @@ template from folding). The energy is :func:`spinemocap.stages.fit.mrf1_energy`:
 ``Σ_s w_u min(dist(x_s, F), τ) + Σ_st ψ_st``.
 
 * :func:`mrf1_particle_bp` — the paper's optimiser: max-product particle belief propagation
-  (:mod:`spinemocap.stages.fit_pbp`) with slice-sampling proposals, augmented with the
+  (:mod:`spinemocap.optim.pbp`) with slice-sampling proposals, augmented with the
   neighbours' states (their position, and their position plus the layout offset in the local
   frame: *mobility*) and the k nearest feasible points of each node's best state.
 * :func:`mrf1_continuous` — the same energy by Levenberg–Marquardt with robust nearest-point
@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from spinemocap.layout import TapeLayout
-from spinemocap.stages.fit import (
+from spinemocap.stages.fit.problem import (
     EdgeGeometry,
     Mrf1Weights,
     d_min_of,
@@ -35,9 +35,9 @@ from spinemocap.stages.fit import (
     mrf1_unary,
     nearest_distance,
 )
-from spinemocap.stages.fit_lm import block_indices, minimise, scatter_gradient, scatter_hessian
-from spinemocap.stages.fit_pbp import ParticleBP, PbpSchedule
-from spinemocap.stages.template import TemplateInit
+from spinemocap.optim.lm import block_indices, minimise, scatter_gradient, scatter_hessian
+from spinemocap.optim.pbp import ParticleBP, PbpSchedule
+from spinemocap.stages.fit.template import TemplateInit
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]

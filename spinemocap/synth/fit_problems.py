@@ -1,7 +1,7 @@
 """Simulated fitting problems with ground truth, without the rendering and detection stages.
 
-For unit tests and the fitting benchmark: :func:`spinemocap.simulate.tape_on_back` places the tape,
-:func:`spinemocap.simulate.observe` gives noisy 2D dots with their true ids, and this module builds
+For unit tests and the fitting benchmark: :func:`spinemocap.synth.observe.tape_on_back` places the tape,
+:func:`spinemocap.synth.observe.observe` gives noisy 2D dots with their true ids, and this module builds
 what the edge-selection stage would hand over — candidate points triangulated from the *true*
 correspondences (dots seen by ≥ 2 cameras), optional ghost points (wrong cross-camera pairings off
 the surface) with some selected edges to them, the LP graph's edges among the true points — plus
@@ -24,8 +24,8 @@ from scipy.spatial import cKDTree
 
 from spinemocap.geometry import Rig
 from spinemocap.layout import TapeLayout
-from spinemocap.simulate import TapePose, observe, tape_on_back
-from spinemocap.stages.fit import FitProblem
+from spinemocap.synth.observe import TapePose, observe, tape_on_back
+from spinemocap.stages.fit.problem import FitProblem
 from spinemocap.types import CandidatePoints, EdgeSelection, FrameDetections
 
 FloatArray = NDArray[np.float64]
@@ -33,7 +33,7 @@ FloatArray = NDArray[np.float64]
 
 @dataclass(frozen=True, slots=True)
 class BackPose:
-    """Parameters of :func:`spinemocap.simulate.tape_on_back` (see there)."""
+    """Parameters of :func:`spinemocap.synth.observe.tape_on_back` (see there)."""
 
     base_m: tuple[float, float, float] = (0.0, 0.0, 1.05)
     bend_radius_m: float = 0.6

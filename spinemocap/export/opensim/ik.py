@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from spinemocap.export.opensim_util import frame_in_ground, import_opensim
+from spinemocap.export.opensim.util import frame_in_ground, import_opensim
 from spinemocap.types import DotStatus
 
 FloatArray = NDArray[np.float64]

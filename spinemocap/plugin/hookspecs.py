@@ -1,11 +1,11 @@
 """The plugin contract: every hook of the ``spinemocap`` project.
 
-Each hook takes no arguments and returns an iterable of typed records (:mod:`spinemocap.records`);
+Each hook takes no arguments and returns an iterable of typed records (:mod:`spinemocap.plugin.records`);
 a plugin may implement any subset. Implementations may take fewer arguments than the spec, so
 specs can grow without breaking plugins. Markers are created once here::
 
-    from spinemocap.hookspecs import hookimpl
-    from spinemocap.records import LayoutPlugin
+    from spinemocap.plugin.hookspecs import hookimpl
+    from spinemocap.plugin.records import LayoutPlugin
 
     @hookimpl
     def spinemocap_layouts():
@@ -25,7 +25,7 @@ from collections.abc import Iterable
 
 import pluggy
 
-from spinemocap.records import (
+from spinemocap.plugin.records import (
     CalibrationReaderPlugin,
     DotDetectorPlugin,
     ExporterPlugin,
@@ -66,7 +66,7 @@ def spinemocap_dot_detectors() -> Iterable[DotDetectorPlugin]:
 
 @hookspec
 def spinemocap_solvers() -> Iterable[SolverPlugin]:
-    """LP/MIP solver backends for the edge-selection program (:class:`spinemocap.lp.BinaryProgram`).
+    """LP/MIP solver backends for the edge-selection program (:class:`spinemocap.optim.lp.BinaryProgram`).
 
     Example::
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from spinemocap.export.opensim_util import import_opensim
+from spinemocap.export.opensim.util import import_opensim
 from spinemocap.io.atomic import atomic_path, write_atomic, write_text_atomic
 
 FloatArray = NDArray[np.float64]

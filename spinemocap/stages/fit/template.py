@@ -3,7 +3,7 @@
 Correspondence is decided here, before any continuous optimisation, with every cue a frame offers:
 
 1. **Curve and frame.** A cubic centre curve with its frame field is fitted to the feasible set
-   ``F`` (:mod:`spinemocap.stages.fit_curve`); its arc length grows along the up axis (row 1 caudal)
+   ``F`` (:mod:`spinemocap.stages.fit.curve`); its arc length grows along the up axis (row 1 caudal)
    and its across direction is ``T × n`` with ``n`` towards the cameras (the subject's left is
    ``n × up``). Each point gets tape coordinates ``(s, u, v)``.
 2. **Rows.** Points are grouped into row clusters along ``s`` (gaps wider than half the closest
@@ -41,9 +41,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from spinemocap.layout import TapeLayout
-from spinemocap.stages.fit import FeasiblePoints, FitProblem
-from spinemocap.stages.fit_curve import TapeCurve, fit_curve
-from spinemocap.stages.fit_project import Projector, focal_px
+from spinemocap.stages.fit.problem import FeasiblePoints, FitProblem
+from spinemocap.stages.fit.curve import TapeCurve, fit_curve
+from spinemocap.geometry.projector import Projector, focal_px
 from spinemocap.types import DotStatus, TapeFit
 
 FloatArray = NDArray[np.float64]
@@ -630,7 +630,7 @@ def _warm_start(feasible: FeasiblePoints, prev_mm: FloatArray, layout: TapeLayou
         return None
     assigned = np.full(layout.n_dots, -1, dtype=np.int64)
     assigned[near[matched]] = np.flatnonzero(matched)
-    from spinemocap.stages.fit_frames import local_frames
+    from spinemocap.stages.fit.frames import local_frames
 
     t, b, n = local_frames(positions, layout, np.mean(feasible.normals, axis=0))
     return TemplateInit(positions, n, t, b, np.ones(layout.n_dots), assigned, 0.0, float("inf"), "warm", 0, 1,

@@ -1,7 +1,7 @@
 """Synthetic spine trials with known intervertebral angles (for tests and the IK benchmark).
 
 A tape lies on a lordotic back (an arc of radius ``lordosis_radius_m`` in the sagittal plane); the
-generated spine model under it (:mod:`spinemocap.export.spine_geometry`) — optionally with other
+generated spine model under it (:mod:`spinemocap.export.opensim.spine_geometry`) — optionally with other
 segment proportions and skin depth than the exporter will assume — is driven through known angles,
 and OpenSim's forward kinematics gives the marker positions. Noise, missing dots and inferred dots
 are added to make :class:`~spinemocap.types.Trajectories` in a Z-up world.
@@ -20,15 +20,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from spinemocap.export.axes import from_opensim
-from spinemocap.export.opensim_model import ROOT_COORDINATES, coordinate_names, generate_spine_model
-from spinemocap.export.opensim_util import quiet_opensim
-from spinemocap.export.spine_geometry import (
+from spinemocap.export.opensim.model import ROOT_COORDINATES, coordinate_names, generate_spine_model
+from spinemocap.export.opensim.util import quiet_opensim
+from spinemocap.export.opensim.spine_geometry import (
     DEFAULT_SKIN_DEPTH_M,
     SpineGeometry,
     generated_geometry,
     nominal_arcs,
 )
-from spinemocap.export.spine_levels import ROM_DEG, default_levels
+from spinemocap.export.opensim.spine_levels import ROM_DEG, default_levels
 from spinemocap.export.tape_geometry import tape_shape
 from spinemocap.layout import TapeLayout
 from spinemocap.types import DotStatus, Trajectories

@@ -32,7 +32,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from spinemocap.lp import BinaryProgram
+from spinemocap.optim.lp import BinaryProgram
 
 IntArray = NDArray[np.int64]
 FloatArray = NDArray[np.float64]

@@ -14,8 +14,8 @@ from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
 from spinemocap.errors import PluginError
-from spinemocap.plugins import LoadedPlugins, get_plugin_manager
-from spinemocap.records import (
+from spinemocap.plugin.manager import LoadedPlugins, get_plugin_manager
+from spinemocap.plugin.records import (
     CalibrationReaderPlugin,
     DotDetectorPlugin,
     ExporterPlugin,

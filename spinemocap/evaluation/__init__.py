@@ -1,0 +1,1 @@
+"""Measuring results against ground truth: tracks (3D), detections (2D), selected edges; reports and plots."""

@@ -1,0 +1,1 @@
+"""OpenSim: a spine model for the tape, files (TRC, setups), inverse kinematics and intervertebral angles."""

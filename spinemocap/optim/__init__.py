@@ -1,0 +1,1 @@
+"""Numerical optimisers, independent of the tape: solver-agnostic LPs, Levenberg–Marquardt, particle BP."""
