@@ -34,13 +34,13 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 from numpy.typing import NDArray  # noqa: E402
 
+from spinemocap.evaluation.edges import point_dot_ids, score_edges  # noqa: E402
 from spinemocap.geometry import Rig  # noqa: E402
 from spinemocap.layout import TapeLayout, kinesio_layout  # noqa: E402
 from spinemocap.plugin.protocols import LpSolver  # noqa: E402
 from spinemocap.plugin.registry import Registry  # noqa: E402
 from spinemocap.stages.candidates import CandidateParams, triangulate_candidates  # noqa: E402
 from spinemocap.stages.edges import EdgeParams, select_edges  # noqa: E402
-from spinemocap.evaluation.edges import point_dot_ids, score_edges  # noqa: E402
 from spinemocap.types import Dots2D, FrameDetections  # noqa: E402
 
 

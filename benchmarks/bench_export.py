@@ -28,9 +28,9 @@ import numpy as np
 from spinemocap.export.c3d import write_c3d
 from spinemocap.export.opensim.export import OpenSimOptions, export_opensim
 from spinemocap.export.prepare import filter_trajectories
-from spinemocap.synth.spine_motion import synthetic_spine_trial
 from spinemocap.export.trc import write_trc
 from spinemocap.layout import kinesio_layout
+from spinemocap.synth.spine_motion import synthetic_spine_trial
 
 LAYOUT = kinesio_layout(9)
 MODELS = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "opensim"

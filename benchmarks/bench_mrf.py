@@ -42,15 +42,15 @@ from spinemocap.io.session import open_session
 from spinemocap.layout import TapeLayout
 from spinemocap.pipeline import _gray
 from spinemocap.plugin.registry import Registry
-from spinemocap.synth.observe import arc_rig
 from spinemocap.stages.candidates import CandidateParams, triangulate_candidates
 from spinemocap.stages.detect import detect_frame
 from spinemocap.stages.edges import EdgeParams, select_edges
-from spinemocap.stages.fit.problem import FitProblem
-from spinemocap.synth.fit_problems import BackPose, SimScenario, simulate_fit_problem
 from spinemocap.stages.fit.mrf1 import mrf1_continuous, mrf1_particle_bp
+from spinemocap.stages.fit.problem import FitProblem
 from spinemocap.stages.fit.template import initialise_template
 from spinemocap.synth import make_capture
+from spinemocap.synth.fit_problems import BackPose, SimScenario, simulate_fit_problem
+from spinemocap.synth.observe import arc_rig
 from spinemocap.types import Dots2D, DotStatus, FrameDetections, TapeFit
 
 STAGES = ("template", "mrf1", "mrf2", "labels")

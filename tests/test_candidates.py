@@ -11,15 +11,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from spinemocap.errors import InputError
+from spinemocap.evaluation.edges import point_dot_ids
 from spinemocap.layout import kinesio_layout
-from spinemocap.synth.observe import SimulatedObservation, arc_rig, observe, tape_on_back
 from spinemocap.stages.candidates import (
     CandidateParams,
     _mutual_best,
     dominated,
     triangulate_candidates,
 )
-from spinemocap.evaluation.edges import point_dot_ids
+from spinemocap.synth.observe import SimulatedObservation, arc_rig, observe, tape_on_back
 from spinemocap.types import Dots2D, FrameDetections
 
 RIG = arc_rig()

@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 
 from spinemocap.errors import EXIT_CODES
-from spinemocap.plugin.hookspecs import HOOK_NAMES
 from spinemocap.layout import EDGE_KINDS, kinesio_layout
+from spinemocap.plugin.hookspecs import HOOK_NAMES
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"

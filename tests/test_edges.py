@@ -8,14 +8,14 @@ from typing import Any
 import numpy as np
 import pytest
 
+from spinemocap.evaluation.edges import point_dot_ids, score_edges
 from spinemocap.layout import TapeLayout, kinesio_layout
 from spinemocap.optim.lp import BinaryProgram, LpResult, LpStatus
 from spinemocap.plugin.protocols import LpSolver
 from spinemocap.plugin.registry import Registry
-from spinemocap.synth.observe import arc_rig, observe, tape_on_back
 from spinemocap.stages.candidates import triangulate_candidates
 from spinemocap.stages.edges import EdgeParams, edge_cloud, select_edges
-from spinemocap.evaluation.edges import point_dot_ids, score_edges
+from spinemocap.synth.observe import arc_rig, observe, tape_on_back
 from spinemocap.types import CandidatePoints, Dots2D, EdgeSelection, FrameDetections
 
 RIG = arc_rig()

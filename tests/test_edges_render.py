@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from spinemocap.evaluation.detections import match_dots
+from spinemocap.evaluation.edges import point_dot_ids, score_edges
 from spinemocap.io.calibration import read_calibration
 from spinemocap.io.ground_truth import load_ground_truth
 from spinemocap.io.layout_file import resolve_layout
@@ -16,7 +17,6 @@ from spinemocap.plugin.registry import Registry
 from spinemocap.stages.candidates import triangulate_candidates
 from spinemocap.stages.detect import detect_frame
 from spinemocap.stages.edges import select_edges
-from spinemocap.evaluation.edges import point_dot_ids, score_edges
 
 pytestmark = pytest.mark.render
 

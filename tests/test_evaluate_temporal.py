@@ -7,8 +7,8 @@ import pytest
 
 from spinemocap.evaluation.tracks import evaluate_positions
 from spinemocap.layout import kinesio_layout
-from spinemocap.synth.observe import tape_on_back
 from spinemocap.stages.temporal import fill_gaps
+from spinemocap.synth.observe import tape_on_back
 from spinemocap.types import DotStatus
 
 

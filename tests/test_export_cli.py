@@ -12,11 +12,11 @@ import pytest
 from typer.testing import CliRunner
 
 from spinemocap.cli.main import app
-from spinemocap.synth.spine_motion import synthetic_spine_trial
 from spinemocap.io.track import FrameRecord, Track, make_meta, write_track
 from spinemocap.layout import kinesio_layout
 from spinemocap.plugin.registry import Registry
 from spinemocap.synth.observe import arc_rig
+from spinemocap.synth.spine_motion import synthetic_spine_trial
 from spinemocap.types import DotStatus, Trajectories
 
 LAYOUT = kinesio_layout(9)

@@ -12,16 +12,16 @@ from spinemocap.errors import ExportError, UsageError
 from spinemocap.export.opensim.export import OpenSimExport, OpenSimOptions, export_opensim
 from spinemocap.export.opensim.ik import IkSettings, intervertebral_angles, run_ik, status_weights
 from spinemocap.export.opensim.model import coordinate_names, coupling_ratios, generate_spine_model
-from spinemocap.export.opensim.util import frame_in_ground, import_opensim, quiet_opensim
 from spinemocap.export.opensim.spine_geometry import SpineGeometry, generated_geometry
 from spinemocap.export.opensim.spine_levels import default_levels
+from spinemocap.export.opensim.util import frame_in_ground, import_opensim, quiet_opensim
+from spinemocap.export.tape_geometry import tape_shape
+from spinemocap.layout import kinesio_layout
 from spinemocap.synth.spine_motion import (
     SyntheticSpineTrial,
     lordotic_tape,
     synthetic_spine_trial,
 )
-from spinemocap.export.tape_geometry import tape_shape
-from spinemocap.layout import kinesio_layout
 from spinemocap.types import DotStatus, Trajectories
 
 osim = pytest.importorskip("opensim")

@@ -7,13 +7,6 @@ import pytest
 
 from spinemocap.errors import ExportError, UsageError
 from spinemocap.export.axes import c3d_screen_axes, from_opensim, opensim_rotation, to_opensim
-from spinemocap.export.prepare import (
-    column_letters,
-    filter_trajectories,
-    parse_filter,
-    parse_frame_range,
-    select_frames,
-)
 from spinemocap.export.opensim.spine_geometry import generated_geometry, row_arcs_to_bodies
 from spinemocap.export.opensim.spine_levels import (
     default_levels,
@@ -22,7 +15,13 @@ from spinemocap.export.opensim.spine_levels import (
     motion_of_coordinate,
     parse_levels,
 )
-from spinemocap.synth.spine_motion import lordotic_tape
+from spinemocap.export.prepare import (
+    column_letters,
+    filter_trajectories,
+    parse_filter,
+    parse_frame_range,
+    select_frames,
+)
 from spinemocap.export.tape_geometry import (
     complete_reference,
     kabsch,
@@ -30,6 +29,7 @@ from spinemocap.export.tape_geometry import (
     tape_shape,
 )
 from spinemocap.layout import kinesio_layout
+from spinemocap.synth.spine_motion import lordotic_tape
 from spinemocap.types import DotStatus, Trajectories
 
 

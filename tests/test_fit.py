@@ -12,10 +12,14 @@ import numpy as np
 import pytest
 
 from spinemocap.errors import InputError
+from spinemocap.geometry.projector import Projector
 from spinemocap.layout import kinesio_layout
-from spinemocap.synth.observe import arc_rig, tape_on_back
+from spinemocap.optim.lm import minimise, psd_2x2
+from spinemocap.stages.fit.curve import fit_curve
+from spinemocap.stages.fit.image_cost import build_image_cost
+from spinemocap.stages.fit.mrf1 import _assign, _Mrf1Objective
+from spinemocap.stages.fit.mrf2 import _Mrf2Objective, _setup, associate_blobs
 from spinemocap.stages.fit.problem import (
-    Mrf1Weights,
     edge_geometry,
     edge_normals,
     handedness_vectors,
@@ -24,13 +28,14 @@ from spinemocap.stages.fit.problem import (
     mrf1_pairwise_outer,
     up_vector,
 )
-from spinemocap.stages.fit.curve import fit_curve
-from spinemocap.stages.fit.image_cost import build_image_cost
-from spinemocap.optim.lm import minimise, psd_2x2
-from spinemocap.geometry.projector import Projector
-from spinemocap.synth.fit_problems import BackPose, SimScenario, simulate_fit_problem, surface_points
-from spinemocap.stages.fit.mrf1 import _assign, _Mrf1Objective
-from spinemocap.stages.fit.mrf2 import Mrf2Weights, _Mrf2Objective, _setup, associate_blobs
+from spinemocap.stages.fit.weights import Mrf1Weights, Mrf2Weights
+from spinemocap.synth.fit_problems import (
+    BackPose,
+    SimScenario,
+    simulate_fit_problem,
+    surface_points,
+)
+from spinemocap.synth.observe import arc_rig, tape_on_back
 
 LAYOUT = kinesio_layout(9)
 RIG = arc_rig(6, size_px=(816, 533), focal_px=1000.0)

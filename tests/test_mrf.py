@@ -12,16 +12,16 @@ import numpy as np
 import pytest
 
 from spinemocap.errors import ConfigError
-from spinemocap.layout import kinesio_layout
-from spinemocap.plugin.registry import Registry
-from spinemocap.synth.observe import arc_rig
-from spinemocap.stages.fit.checks import FLIPPED, FOLDED, NOTHING_TO_FIT, TORN, check_fit
-from spinemocap.optim.pbp import PbpSchedule
 from spinemocap.geometry.projector import Projector
-from spinemocap.synth.fit_problems import BackPose, SimScenario, simulate_fit_problem
+from spinemocap.layout import kinesio_layout
+from spinemocap.optim.pbp import PbpSchedule
+from spinemocap.plugin.registry import Registry
+from spinemocap.stages.fit.checks import FLIPPED, FOLDED, NOTHING_TO_FIT, TORN, check_fit
 from spinemocap.stages.fit.mrf1 import Mrf1Params, mrf1_continuous, mrf1_particle_bp
 from spinemocap.stages.fit.mrf2 import mrf2_continuous
 from spinemocap.stages.fit.template import initialise_template
+from spinemocap.synth.fit_problems import BackPose, SimScenario, simulate_fit_problem
+from spinemocap.synth.observe import arc_rig
 from spinemocap.types import DotStatus
 
 LAYOUT = kinesio_layout(9)

@@ -15,11 +15,11 @@ from pathlib import Path
 
 import pytest
 
+from spinemocap.errors import PluginError
+from spinemocap.layout import TapeLayout, kinesio_layout
 from spinemocap.plugin import hookspecs
 from spinemocap.plugin import manager as plugins
-from spinemocap.errors import PluginError
 from spinemocap.plugin.hookspecs import hookimpl
-from spinemocap.layout import TapeLayout, kinesio_layout
 from spinemocap.plugin.manager import BUILTIN_PLUGINS, get_plugin_manager
 from spinemocap.plugin.records import KINDS, LayoutPlugin, SolverPlugin
 from spinemocap.plugin.registry import Registry

@@ -15,9 +15,9 @@ from spinemocap.layout import kinesio_layout
 from spinemocap.optim.lp import BinaryProgram, LpResult, LpStatus
 from spinemocap.plugin.protocols import LpSolver
 from spinemocap.plugin.registry import Registry
-from spinemocap.synth.observe import arc_rig, observe, tape_on_back
 from spinemocap.stages.candidates import triangulate_candidates
 from spinemocap.stages.edges import EdgeParams, _build, edge_cloud
+from spinemocap.synth.observe import arc_rig, observe, tape_on_back
 
 INF = np.inf
 
@@ -193,8 +193,8 @@ def test_highs_solves_whatever_thread_pool_size_the_process_started_with() -> No
 
 
 def test_edge_selection_with_every_backend(backend: tuple[str, LpSolver]) -> None:
-    from spinemocap.stages.edges import select_edges
     from spinemocap.evaluation.edges import point_dot_ids, score_edges
+    from spinemocap.stages.edges import select_edges
 
     rig, layout = arc_rig(), kinesio_layout(9)
     obs = observe(rig, tape_on_back(layout), noise_px=0.2, n_spurious=3, rng=np.random.default_rng(8))

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from spinemocap.layout import kinesio_layout
-from spinemocap.synth.observe import arc_rig
-from spinemocap.synth.fit_problems import BackPose, SimScenario, simulate_fit_problem
 from spinemocap.stages.fit.template import TemplateParams, initialise_template
+from spinemocap.synth.fit_problems import BackPose, SimScenario, simulate_fit_problem
+from spinemocap.synth.observe import arc_rig
 from spinemocap.types import DotStatus, TapeFit
 
 LAYOUT = kinesio_layout(9)

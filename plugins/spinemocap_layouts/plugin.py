@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from spinemocap.plugin.hookspecs import hookimpl
 from spinemocap.layout import TapeLayout, kinesio_layout
+from spinemocap.plugin.hookspecs import hookimpl
 from spinemocap.plugin.records import LayoutPlugin
 
 

@@ -27,12 +27,12 @@ from typing import Any
 import numpy as np
 
 from spinemocap.geometry import Rig
-from spinemocap.stages.fit.problem import FitProblem
+from spinemocap.geometry.projector import Projector
 from spinemocap.stages.fit.checks import NOTHING_TO_FIT, check_fit
 from spinemocap.stages.fit.labels import label_fit, missing_fit
-from spinemocap.geometry.projector import Projector
 from spinemocap.stages.fit.mrf1 import Mrf1Params, Mrf1Result, mrf1_continuous, mrf1_particle_bp
 from spinemocap.stages.fit.mrf2 import Mrf2Params, Mrf2Result, mrf2_continuous, mrf2_particle_bp
+from spinemocap.stages.fit.problem import FitProblem
 from spinemocap.stages.fit.template import TemplateParams, initialise_template, supporting_cloud
 from spinemocap.types import TapeFit
 from spinemocap_mrf.options import from_options

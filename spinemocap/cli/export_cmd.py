@@ -50,6 +50,7 @@ def export(
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
 ) -> None:
     """Export TRACK's labelled dot trajectories (several outputs at once allowed)."""
+    from spinemocap.export.opensim.spine_levels import parse_levels
     from spinemocap.export.prepare import (
         filter_trajectories,
         parse_filter,
@@ -57,7 +58,6 @@ def export(
         select_frames,
         with_up_axis,
     )
-    from spinemocap.export.opensim.spine_levels import parse_levels
     from spinemocap.io.track import read_track
     from spinemocap.plugin.registry import Registry
 

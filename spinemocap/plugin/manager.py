@@ -19,8 +19,8 @@ from importlib.metadata import entry_points
 
 import pluggy
 
-from spinemocap.plugin import hookspecs
 from spinemocap.errors import PluginError
+from spinemocap.plugin import hookspecs
 
 BUILTIN_PLUGINS: tuple[str, ...] = (
     "spinemocap_layouts",

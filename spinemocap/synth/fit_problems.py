@@ -24,8 +24,8 @@ from scipy.spatial import cKDTree
 
 from spinemocap.geometry import Rig
 from spinemocap.layout import TapeLayout
-from spinemocap.synth.observe import TapePose, observe, tape_on_back
 from spinemocap.stages.fit.problem import FitProblem
+from spinemocap.synth.observe import TapePose, observe, tape_on_back
 from spinemocap.types import CandidatePoints, EdgeSelection, FrameDetections
 
 FloatArray = NDArray[np.float64]

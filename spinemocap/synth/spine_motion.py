@@ -21,7 +21,6 @@ from numpy.typing import NDArray
 
 from spinemocap.export.axes import from_opensim
 from spinemocap.export.opensim.model import ROOT_COORDINATES, coordinate_names, generate_spine_model
-from spinemocap.export.opensim.util import quiet_opensim
 from spinemocap.export.opensim.spine_geometry import (
     DEFAULT_SKIN_DEPTH_M,
     SpineGeometry,
@@ -29,6 +28,7 @@ from spinemocap.export.opensim.spine_geometry import (
     nominal_arcs,
 )
 from spinemocap.export.opensim.spine_levels import ROM_DEG, default_levels
+from spinemocap.export.opensim.util import quiet_opensim
 from spinemocap.export.tape_geometry import tape_shape
 from spinemocap.layout import TapeLayout
 from spinemocap.types import DotStatus, Trajectories

@@ -51,9 +51,6 @@ from spinemocap.export.opensim.ik import (
     status_weights,
 )
 from spinemocap.export.opensim.model import SPINE_DOFS, coordinate_names, generate_spine_model
-from spinemocap.export.opensim.user_model import attach_tape_markers, spine_joints
-from spinemocap.export.opensim.util import import_opensim, quiet_opensim
-from spinemocap.export.prepare import check_layout, present_mask
 from spinemocap.export.opensim.spine_geometry import DEFAULT_SKIN_DEPTH_M, generated_geometry
 from spinemocap.export.opensim.spine_levels import (
     LEVELS,
@@ -62,6 +59,9 @@ from spinemocap.export.opensim.spine_levels import (
     default_levels,
     motion_of_coordinate,
 )
+from spinemocap.export.opensim.user_model import attach_tape_markers, spine_joints
+from spinemocap.export.opensim.util import import_opensim, quiet_opensim
+from spinemocap.export.prepare import check_layout, present_mask
 from spinemocap.export.tape_geometry import complete_reference, reference_frame_index, tape_shape
 from spinemocap.export.trc import write_trc
 from spinemocap.io.atomic import write_text_atomic

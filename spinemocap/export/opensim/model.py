@@ -22,9 +22,9 @@ from typing import Any, Literal
 
 import numpy as np
 
-from spinemocap.export.opensim.util import euler_xyz, import_opensim, vec3
 from spinemocap.export.opensim.spine_geometry import SpineGeometry
 from spinemocap.export.opensim.spine_levels import ROM_DEG
+from spinemocap.export.opensim.util import euler_xyz, import_opensim, vec3
 
 SpineDof = Literal["free", "regularised", "coupled"]
 SPINE_DOFS: tuple[str, ...] = ("free", "regularised", "coupled")

@@ -43,6 +43,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from spinemocap.errors import ExportError
+from spinemocap.export.opensim.spine_levels import LEVELS, PITCH_MM, is_torso, level_of_body
 from spinemocap.export.opensim.util import (
     euler_xyz,
     frame_in_ground,
@@ -50,7 +51,6 @@ from spinemocap.export.opensim.util import (
     offset_frame_transform,
     vec3,
 )
-from spinemocap.export.opensim.spine_levels import LEVELS, PITCH_MM, is_torso, level_of_body
 from spinemocap.export.tape_geometry import TapeShape, kabsch
 from spinemocap.layout import TapeLayout
 

@@ -23,8 +23,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from spinemocap.stages.fit.problem import FitProblem
 from spinemocap.geometry.projector import Projector, focal_px
+from spinemocap.stages.fit.problem import FitProblem
 
 FloatArray = NDArray[np.float64]
 

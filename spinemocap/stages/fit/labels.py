@@ -12,9 +12,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from spinemocap.stages.fit.problem import FitProblem
 from spinemocap.geometry.projector import Projector, focal_px
 from spinemocap.stages.fit.mrf2 import associate_blobs
+from spinemocap.stages.fit.problem import FitProblem
 from spinemocap.types import DotStatus, TapeFit
 
 FloatArray = NDArray[np.float64]

@@ -23,9 +23,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from spinemocap.layout import TapeLayout
+from spinemocap.optim.lm import block_indices, minimise, scatter_gradient, scatter_hessian
+from spinemocap.optim.pbp import ParticleBP, PbpSchedule
 from spinemocap.stages.fit.problem import (
     EdgeGeometry,
-    Mrf1Weights,
     d_min_of,
     edge_geometry,
     edge_normals,
@@ -35,9 +36,8 @@ from spinemocap.stages.fit.problem import (
     mrf1_unary,
     nearest_distance,
 )
-from spinemocap.optim.lm import block_indices, minimise, scatter_gradient, scatter_hessian
-from spinemocap.optim.pbp import ParticleBP, PbpSchedule
 from spinemocap.stages.fit.template import TemplateInit
+from spinemocap.stages.fit.weights import Mrf1Weights
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]

@@ -39,9 +39,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 
-from spinemocap.stages.fit.problem import EdgeGeometry, FitProblem, edge_geometry, edge_normals
-from spinemocap.stages.fit.frames import local_frames
-from spinemocap.stages.fit.image_cost import ImageCost, build_image_cost, values_at
+from spinemocap.geometry.projector import Projector, focal_px
 from spinemocap.optim.lm import (
     block_indices,
     minimise,
@@ -50,46 +48,14 @@ from spinemocap.optim.lm import (
     scatter_hessian,
 )
 from spinemocap.optim.pbp import ParticleBP, PbpSchedule
-from spinemocap.geometry.projector import Projector, focal_px
+from spinemocap.stages.fit.frames import local_frames
+from spinemocap.stages.fit.image_cost import ImageCost, build_image_cost, values_at
+from spinemocap.stages.fit.problem import EdgeGeometry, FitProblem, edge_geometry, edge_normals
+from spinemocap.stages.fit.weights import Mrf2Weights
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
-
-
-@dataclass(frozen=True, slots=True)
-class Mrf2Weights:
-    """Weights of the MRF2 energy (see the module docstring).
-
-    image_weight : ``θ_I``, image unary per camera. Default 2.0.
-    blob_weight : ``θ_b``, blob reprojection (px²). Default 1.0.
-    blob_huber_px : Huber threshold. Default 1.5.
-    blob_score_power : each blob's term is weighted by its detector quality score (``Dots2D.score``,
-        1 = a clean whole hole) to this power. Default 12 (on the `heavy` benchmark, blobs scoring
-        < 0.9 — mostly holes cut by an occluder — were off by 0.6–0.95 px, the others by 0.1 px).
-    gate_fraction : blob gate as a fraction of the closest dot spacing (in px at the dot). Default 0.35.
-    theta5 : midpoint term. Default 0.5.  theta6 : normal. Default 0.1.
-    theta7 : direction. Default 0.1.  theta8 : target (local) length. Default 0.2.
-    max_view_angle_deg : cameras farther than this from a dot's normal do not count. Default 80.
-    """
-
-    image_weight: float = 2.0
-    blob_weight: float = 1.0
-    blob_huber_px: float = 1.5
-    blob_score_power: float = 12.0
-    gate_fraction: float = 0.35
-    theta5: float = 0.5
-    theta6: float = 0.1
-    theta7: float = 0.1
-    theta8: float = 0.2
-    max_view_angle_deg: float = 80.0
-
-    def __post_init__(self) -> None:
-        for name in ("image_weight", "blob_weight", "theta5", "theta6", "theta7", "theta8"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"{name} must be ≥ 0, got {getattr(self, name)}")
-        if not (self.blob_huber_px > 0 and self.gate_fraction > 0):
-            raise ValueError("blob_huber_px and gate_fraction must be positive")
 
 
 @dataclass(frozen=True, slots=True)

@@ -33,6 +33,7 @@ from spinemocap._arrays import set_frozen
 from spinemocap.errors import InputError
 from spinemocap.geometry import Rig
 from spinemocap.layout import EDGE_KINDS, TapeLayout
+from spinemocap.stages.fit.weights import Mrf1Weights
 from spinemocap.types import EdgeSelection, FrameDetections
 
 FloatArray = NDArray[np.float64]
@@ -139,52 +140,6 @@ class FeasiblePoints:
 
 
 # --- MRF1 ------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True, slots=True)
-class Mrf1Weights:
-    """Weights of the MRF1 energy (mm units; see the module docstring for the formula).
-
-    Attributes
-    ----------
-    theta1 : local-distance term ``(‖p‖ − d_st)²``. Default 0.5.
-    theta2 : normal term ``⟨p, n_st⟩²``. Default 0.5.
-    theta3 : minimum-distance barrier. Default 1.0.
-    theta4 : target-length term ``(‖p‖ − L*_st)²``. Default 0.5: it keeps rows without feasible
-        points rigid with their neighbours (0.05 let an extrapolated end row slide a dot sideways).
-    unary_weight : weight of the distance-to-``F`` unary. Default 1.0.
-    truncation_mm : unary truncation ``τ``. Default 6.0 (under half the closest dot spacing).
-    min_distance_mm : barrier distance ``d_min``; None = the layout's dot diameter.
-    barrier_scale_mm : barrier length scale ``λ``. Default 1.0.
-    transverse_stretch, longitudinal_stretch : nominal stretch of the target lengths (0 = layout).
-    theta_hand : handedness of transverse edges, ``max(0, ⟨p, h_st⟩)²`` with ``h_st`` the template's
-        across direction signed so that a row's dots keep their left-to-right order (not in the
-        paper: every other term is invariant to mirroring the tape left–right, and particle BP's
-        mobility proposals found that mirror image in 1 of 20 occluded frames). Default 1.
-    theta_stretch : smoothness of the local stretch ``(d_s − d_t)²`` along every edge (not in the
-        paper: without it an unobserved dot's ``d`` is free and only ``Θ4`` holds its edges).
-        Default 100.
-    """
-
-    theta1: float = 0.5
-    theta2: float = 0.5
-    theta3: float = 1.0
-    theta4: float = 0.5
-    unary_weight: float = 1.0
-    truncation_mm: float = 6.0
-    min_distance_mm: float | None = None
-    barrier_scale_mm: float = 1.0
-    transverse_stretch: float = 0.0
-    longitudinal_stretch: float = 0.0
-    theta_stretch: float = 100.0
-    theta_hand: float = 1.0
-
-    def __post_init__(self) -> None:
-        for name in ("theta1", "theta2", "theta3", "theta4", "unary_weight", "theta_stretch", "theta_hand"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"{name} must be ≥ 0, got {getattr(self, name)}")
-        if not self.truncation_mm > 0 or not self.barrier_scale_mm > 0:
-            raise ValueError("truncation_mm and barrier_scale_mm must be positive")
 
 
 @dataclass(frozen=True, slots=True, eq=False)

@@ -40,10 +40,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from spinemocap.layout import TapeLayout
-from spinemocap.stages.fit.problem import FeasiblePoints, FitProblem
-from spinemocap.stages.fit.curve import TapeCurve, fit_curve
 from spinemocap.geometry.projector import Projector, focal_px
+from spinemocap.layout import TapeLayout
+from spinemocap.stages.fit.curve import TapeCurve, fit_curve
+from spinemocap.stages.fit.problem import FeasiblePoints, FitProblem
 from spinemocap.types import DotStatus, TapeFit
 
 FloatArray = NDArray[np.float64]

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from spinemocap.errors import LayoutError
-from spinemocap.plugin.hookspecs import hookimpl
 from spinemocap.layout import TapeLayout
+from spinemocap.plugin.hookspecs import hookimpl
 from spinemocap.plugin.records import LayoutPlugin
 
 NAME = "kinesio-7.5cm-wide"
