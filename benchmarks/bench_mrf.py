@@ -166,7 +166,7 @@ def main() -> None:
         gt = load_ground_truth(session)
         from spinemocap.io.layout_file import resolve_layout
 
-        layout = resolve_layout("kinesio-5cm")
+        layout = resolve_layout("kinesio-5cm", layouts=Registry.load().layouts)
         truth, views = gt.dots_m[frames], gt.visible[frames].sum(axis=-1)
         for source in args.detections.split(","):
             probs = problems(session, layout, source, frames, registry, np.random.default_rng(args.seed),

@@ -17,9 +17,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from spinemocap.cli.evaluate_cmd import evaluate_track
 from spinemocap.cli.main import run
 from spinemocap.config import resolve_config
+from spinemocap.evaluation.tracks import evaluate_track
 from spinemocap.synth import make_capture
 from spinemocap.tracking import run_track
 

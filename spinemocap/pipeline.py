@@ -21,7 +21,9 @@ from numpy.typing import NDArray
 from spinemocap.config import TrackConfig
 from spinemocap.errors import ConfigError, PluginError, SpinemocapError
 from spinemocap.geometry import Rig
+from spinemocap.io.session import Session
 from spinemocap.layout import TapeLayout
+from spinemocap.plugin.protocols import DotDetector, LpSolver, MrfVariant, TapeDetector
 from spinemocap.types import DotStatus, TapeFit
 
 Image = NDArray[np.uint8]
@@ -42,11 +44,14 @@ class FrameResult:
         return self.fit is not None
 
 
-def _build(kind: str, record_factory: Callable[..., Any], options: dict[str, Any], name: str) -> Any:
-    try:
-        return record_factory(**options)
-    except TypeError as exc:
-        raise ConfigError(f"{kind} {name!r}: bad options {sorted(options)}: {exc}") from None
+@dataclass(frozen=True, slots=True)
+class Implementations:
+    """The plugin implementations one configuration runs (built from the registry by the caller)."""
+
+    tape_detector: TapeDetector
+    dot_detector: DotDetector
+    solver: LpSolver
+    mrf: MrfVariant
 
 
 def _params(cls: type, options: dict[str, Any], what: str) -> Any:
@@ -59,21 +64,17 @@ def _params(cls: type, options: dict[str, Any], what: str) -> Any:
 class FramePipeline:
     """The stages of one configuration, ready to run frames (build one per process)."""
 
-    def __init__(self, config: TrackConfig, rig: Rig, layout: TapeLayout, *, tape_detector: Any = None) -> None:
-        from spinemocap.plugin.registry import Registry
+    def __init__(self, config: TrackConfig, rig: Rig, layout: TapeLayout, implementations: Implementations) -> None:
         from spinemocap.stages.candidates import CandidateParams
         from spinemocap.stages.edges import EdgeParams
 
-        registry = Registry.load()
         self.config = config
         self.rig = rig
         self.layout = layout
-        self.tape_detector = tape_detector if tape_detector is not None else build_tape_detector(config, registry)
-        self.dot_detector = _build("dot detector", registry.dot_detectors.get(config.dot_detector).factory,
-                                   config.dot_detector_options, config.dot_detector)
-        self.solver = _build("solver", registry.solvers.get(config.solver).factory, {}, config.solver)
-        self.mrf = _build("MRF variant", registry.mrf_variants.get(config.mrf).factory, config.mrf_options,
-                          config.mrf)
+        self.tape_detector = implementations.tape_detector
+        self.dot_detector = implementations.dot_detector
+        self.solver = implementations.solver
+        self.mrf = implementations.mrf
         self.candidate_params = _params(CandidateParams, config.candidate_options, "candidate_options")
         edge_options = {**config.edge_options, **config.solver_options}
         self.edge_params = _params(EdgeParams, edge_options, "edge_options/solver_options")
@@ -101,7 +102,7 @@ class FramePipeline:
         timings["edges"] = t3 - t2
         diagnostics.update({k: _plain(v) for k, v in selection.diagnostics.items()})
         if not selection.selected.any():
-            status = selection.diagnostics.get("lp_status", "no edges")
+            status = "not_run" if selection.lp_status is None else selection.lp_status.value
             return FrameResult(frame, None, f"no tape edges selected (LP: {status})", diagnostics, timings)
         gray = tuple(_gray(im) for im in images)
         t_gray = time.perf_counter()
@@ -112,19 +113,10 @@ class FramePipeline:
         fit = self.mrf.fit(problem, previous=previous)
         t4 = time.perf_counter()
         timings["fit"] = t4 - t3
-        diagnostics["energies"] = {k: float(v) for k, v in fit.energies.items()}
+        diagnostics["energies"] = energies_record(fit)
         if not np.any(fit.status != DotStatus.MISSING):
             return FrameResult(frame, None, "model fit failed", diagnostics, timings)
         return FrameResult(frame, fit, "", diagnostics, timings)
-
-
-def build_tape_detector(config: TrackConfig, registry: Any = None) -> Any:
-    """The configured tape detector, not yet adapted to a session."""
-    from spinemocap.plugin.registry import Registry
-
-    registry = Registry.load() if registry is None else registry
-    return _build("tape detector", registry.tape_detectors.get(config.tape_detector).factory,
-                  config.tape_detector_options, config.tape_detector)
 
 
 def learn_tape_detector(detector: Any, images: Sequence[Image]) -> tuple[Any, str]:
@@ -139,6 +131,41 @@ def learn_tape_detector(detector: Any, images: Sequence[Image]) -> tuple[Any, st
         return learn(list(images)), f"learned from {len(images)} images"
     except ValueError as exc:
         return detector, f"not learned: {exc}"
+
+
+def learn_from_session(detector: Any, session: Session, frames: Sequence[int], n_frames: int) -> tuple[Any, str]:
+    """Adapt ``detector`` to an open session from ``n_frames`` evenly spaced ``frames`` (all cameras).
+
+    Deterministic for a session and frame range, so a resumed run learns the same model. Unreadable
+    frames are skipped; returns the detector (learned or as it was) and a note saying which.
+    """
+    from spinemocap.io.session import FrameReadError
+
+    spots = np.rint(np.linspace(0, len(frames) - 1, min(n_frames, len(frames)))).astype(int)
+    picks = sorted({frames[k] for k in spots})
+    images: list[Image] = []
+    for _, frame_images in session.iter_frames(picks):
+        if not isinstance(frame_images, FrameReadError):
+            images.extend(frame_images)
+    if not images:
+        return detector, "not learned: no readable frames"
+    learned, note = learn_tape_detector(detector, images)
+    return learned, f"{note} (frames {picks})"
+
+
+def energies_record(fit: TapeFit) -> dict[str, float]:
+    """A fit's energies and outcome as the track file stores them (numbers only): the energy terms,
+    ``template_source`` (0 search, 1 warm, 2 plain; absent when no template was placed),
+    ``fit_ok`` (1/0) and ``fit_failure`` (:class:`~spinemocap.types.FitFailure` code)."""
+    record = {k: float(v) for k, v in fit.energies.items()}
+    if fit.template_source:
+        record["template_source"] = _TEMPLATE_SOURCES.get(fit.template_source, -1.0)
+    record["fit_ok"] = float(fit.ok)
+    record["fit_failure"] = float(fit.failure)
+    return record
+
+
+_TEMPLATE_SOURCES = {"search": 0.0, "warm": 1.0, "plain": 2.0}
 
 
 def _gray(image: Image) -> NDArray[np.float32]:
@@ -179,19 +206,12 @@ def residual_mm_of(fit: TapeFit, rig: Rig) -> NDArray[np.float64]:
     return np.asarray(fit.residual_px * scale * 1000.0, dtype=float)
 
 
-def track_chunk(session_path: str, config: TrackConfig, frames: Sequence[int],
-                pipeline: FramePipeline | None = None,
-                on_frame: Callable[[FrameResult], None] | None = None, *,
-                tape_detector: Any = None) -> ChunkResult:
+def track_chunk(session_path: str, config: TrackConfig, frames: Sequence[int], pipeline: FramePipeline,
+                on_frame: Callable[[FrameResult], None] | None = None) -> ChunkResult:
     """Track ``frames`` (contiguous work unit) of a session; warm-started within the chunk if temporal."""
-    from spinemocap.io.layout_file import resolve_layout
-    from spinemocap.io.session import FrameReadError, open_session
+    from spinemocap.io.session import FrameReadError, open_session_for
 
-    with open_session(session_path, cameras=config.cameras, trim=config.trim,
-                      translation_unit=config.translation_unit) as session:
-        if pipeline is None:
-            layout = resolve_layout(config.layout, rows=config.rows)
-            pipeline = FramePipeline(config, session.rig, layout, tape_detector=tape_detector)
+    with open_session_for(session_path, config) as session:
         n_dots = pipeline.layout.n_dots
         t = len(frames)
         positions = np.full((t, n_dots, 3), np.nan)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import shutil
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,11 +20,20 @@ import numpy as np
 
 from spinemocap.config import TrackConfig
 from spinemocap.errors import ConfigError, SessionError
+from spinemocap.geometry import Rig
 from spinemocap.io.atomic import write_atomic, write_text_atomic
 from spinemocap.io.layout_file import layout_to_json, resolve_layout
-from spinemocap.io.session import open_session
+from spinemocap.io.session import open_session_for
 from spinemocap.io.track import FrameRecord, Track, make_meta, write_track
-from spinemocap.pipeline import ChunkResult, FramePipeline, track_chunk
+from spinemocap.layout import TapeLayout
+from spinemocap.pipeline import (
+    ChunkResult,
+    FramePipeline,
+    Implementations,
+    learn_from_session,
+    track_chunk,
+)
+from spinemocap.plugin.registry import Registry
 from spinemocap.stages.temporal import fill_gaps
 
 
@@ -77,11 +86,45 @@ def _load_chunk(path: Path) -> ChunkResult | None:
         return None  # an unfinished or damaged chunk is simply recomputed
 
 
+def _build(kind: str, factory: Callable[..., Any], options: dict[str, Any], name: str) -> Any:
+    try:
+        return factory(**options)
+    except TypeError as exc:
+        raise ConfigError(f"{kind} {name!r}: bad options {sorted(options)}: {exc}") from None
+
+
+def build_tape_detector(config: TrackConfig, registry: Registry) -> Any:
+    """The configured tape detector, not yet adapted to a session."""
+    return _build("tape detector", registry.tape_detectors.get(config.tape_detector).factory,
+                  config.tape_detector_options, config.tape_detector)
+
+
+def build_pipeline(config: TrackConfig, rig: Rig, layout: TapeLayout, registry: Registry, *,
+                   tape_detector: Any = None) -> FramePipeline:
+    """The configured stage implementations, from ``registry``, ready to run frames."""
+    implementations = Implementations(
+        tape_detector=tape_detector if tape_detector is not None else build_tape_detector(config, registry),
+        dot_detector=_build("dot detector", registry.dot_detectors.get(config.dot_detector).factory,
+                            config.dot_detector_options, config.dot_detector),
+        solver=_build("solver", registry.solvers.get(config.solver).factory, {}, config.solver),
+        mrf=_build("MRF variant", registry.mrf_variants.get(config.mrf).factory, config.mrf_options, config.mrf),
+    )
+    return FramePipeline(config, rig, layout, implementations)
+
+
+def _session_pipeline(session: str | Path, config: TrackConfig, registry: Registry, *,
+                      tape_detector: Any = None) -> FramePipeline:
+    with open_session_for(session, config) as s:
+        rig = s.rig
+    layout = resolve_layout(config.layout, rows=config.rows, layouts=registry.layouts)
+    return build_pipeline(config, rig, layout, registry, tape_detector=tape_detector)
+
+
 _WORKER_PIPELINE: dict[tuple[str, str, int], FramePipeline] = {}
 
 
 def _worker_chunk(session: str, config_json: str, frames: list[int], tape_detector: Any = None) -> ChunkResult:
-    """Process-pool / Dask task: build the pipeline once per worker process, then run a chunk."""
+    """Process-pool / Dask task: build the registry and pipeline once per worker process, then run a chunk."""
     import cv2
 
     cv2.setNumThreads(1)
@@ -89,14 +132,10 @@ def _worker_chunk(session: str, config_json: str, frames: list[int], tape_detect
     key = (session, config_json, id(tape_detector) if tape_detector is not None else 0)
     pipeline = _WORKER_PIPELINE.get(key)
     if pipeline is None:
-        with open_session(session, cameras=config.cameras, trim=config.trim,
-                          translation_unit=config.translation_unit) as s:
-            rig = s.rig
-        pipeline = FramePipeline(config, rig, resolve_layout(config.layout, rows=config.rows),
-                                 tape_detector=tape_detector)
+        pipeline = _session_pipeline(session, config, Registry.load(), tape_detector=tape_detector)
         _WORKER_PIPELINE.clear()
         _WORKER_PIPELINE[key] = pipeline
-    return track_chunk(session, config, frames, pipeline=pipeline)
+    return track_chunk(session, config, frames, pipeline)
 
 
 def session_rate_hz(session: Any, config: TrackConfig) -> float:
@@ -109,19 +148,24 @@ def session_rate_hz(session: Any, config: TrackConfig) -> float:
 
 
 def run_track(session_path: str | Path, out_path: str | Path, config: TrackConfig, *,
-              progress: ProgressCallback | None = None, restart: bool = False) -> Track:
-    """Track a session and write the track file; resumes a partial run of the same command."""
+              progress: ProgressCallback | None = None, restart: bool = False,
+              registry: Registry | None = None) -> Track:
+    """Track a session and write the track file; resumes a partial run of the same command.
+
+    ``registry`` gives the plugins (built with :meth:`Registry.load` when not given); worker
+    processes build their own.
+    """
     session_path = Path(session_path)
     out_path = Path(out_path)
-    with open_session(session_path, cameras=config.cameras, trim=config.trim,
-                      translation_unit=config.translation_unit) as session:
+    registry = Registry.load() if registry is None else registry
+    with open_session_for(session_path, config) as session:
         rig = session.rig
         rate_hz = session_rate_hz(session, config)
         frames = config.frames.indices(session.n_frames)
     if len(frames) == 0:
         raise ConfigError(f"no frames to track: range {config.frames.start}:{config.frames.stop} is outside "
                           f"the session's {session.n_frames} frames")
-    layout = resolve_layout(config.layout, rows=config.rows)
+    layout = resolve_layout(config.layout, rows=config.rows, layouts=registry.layouts)
     from spinemocap.io.calibration import rig_to_toml
 
     fingerprint = _fingerprint(session_path, config, layout_to_json(layout), rig_to_toml(rig))
@@ -139,7 +183,7 @@ def run_track(session_path: str | Path, out_path: str | Path, config: TrackConfi
     partial.mkdir(parents=True, exist_ok=True)
     write_text_atomic(stamp, json.dumps({"fingerprint": fingerprint, "config": _work_config(config)}))
 
-    tape_detector, learn_note = _session_tape_detector(session_path, config, frames)
+    tape_detector, learn_note = session_tape_detector(session_path, config, frames, registry)
     chunks = _chunks(frames, config.chunk_frames)
     done: dict[int, ChunkResult] = {}
     for chunk in chunks:
@@ -166,7 +210,8 @@ def run_track(session_path: str | Path, out_path: str | Path, config: TrackConfi
             failed = sum(1 for c in done.values() for r in c.records if r["state"] == "failed") + live["failed"]
             progress(Progress(n, len(frames), failed, resumed))
 
-    for chunk_result in _execute(session_path, config, todo, progress_frame=on_frame, tape_detector=tape_detector):
+    for chunk_result in _execute(session_path, config, todo, registry, layout, progress_frame=on_frame,
+                                 tape_detector=tape_detector):
         live["frames"] = live["failed"] = 0
         _save_chunk(partial / f"chunk_{int(chunk_result.frames[0]):09d}.npz", chunk_result)
         done[int(chunk_result.frames[0])] = chunk_result
@@ -195,33 +240,20 @@ def run_track(session_path: str | Path, out_path: str | Path, config: TrackConfi
     return track
 
 
-def _session_tape_detector(session_path: Path, config: TrackConfig, frames: range) -> tuple[Any, str]:
+def session_tape_detector(session_path: Path, config: TrackConfig, frames: Sequence[int],
+                          registry: Registry) -> tuple[Any, str]:
     """Build the tape detector and (if configured) learn it from a few evenly spaced frames.
 
-    Deterministic for a session, configuration and frame range, so a resumed run learns the same
-    model; the learned detector is sent to every worker (processes, Dask) as it is.
+    The learned detector is sent to every worker (processes, Dask) as it is.
     """
-    from spinemocap.io.session import FrameReadError
-    from spinemocap.pipeline import build_tape_detector, learn_tape_detector
-
-    detector = build_tape_detector(config)
+    detector = build_tape_detector(config, registry)
     if not config.learn_tape_colour or "weights" in config.tape_detector_options:
         return detector, "none (disabled or weights given)"
-    spots = np.rint(np.linspace(0, len(frames) - 1, min(config.learn_frames, len(frames)))).astype(int)
-    picks = sorted({frames[k] for k in spots})
-    images: list[np.ndarray] = []
-    with open_session(session_path, cameras=config.cameras, trim=config.trim,
-                      translation_unit=config.translation_unit) as session:
-        for _, frame_images in session.iter_frames(picks):
-            if not isinstance(frame_images, FrameReadError):
-                images.extend(frame_images)
-    if not images:
-        return detector, "not learned: no readable frames"
-    learned, note = learn_tape_detector(detector, images)
-    return learned, f"{note} (frames {picks})"
+    with open_session_for(session_path, config) as session:
+        return learn_from_session(detector, session, frames, config.learn_frames)
 
 
-def _execute(session: Path, config: TrackConfig, chunks: list[list[int]],
+def _execute(session: Path, config: TrackConfig, chunks: list[list[int]], registry: Registry, layout: TapeLayout,
              progress_frame: Callable[[Any], None] | None, tape_detector: Any = None) -> Iterator[ChunkResult]:
     if not chunks:
         return
@@ -230,11 +262,11 @@ def _execute(session: Path, config: TrackConfig, chunks: list[list[int]],
         yield from _execute_dask(str(session), config, config_json, chunks, tape_detector)
         return
     if config.jobs == 1:
-        pipeline: FramePipeline | None = None
+        with open_session_for(session, config) as s:
+            rig = s.rig
+        pipeline = build_pipeline(config, rig, layout, registry, tape_detector=tape_detector)
         for chunk in chunks:
-            result = track_chunk(str(session), config, chunk, pipeline=pipeline, on_frame=progress_frame,
-                                 tape_detector=tape_detector)
-            yield result
+            yield track_chunk(str(session), config, chunk, pipeline, on_frame=progress_frame)
         return
     import multiprocessing
 

@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from spinemocap._arrays import set_frozen
+from spinemocap.optim.lp import LpStatus
 
 FloatArray = NDArray[np.float64]
 
@@ -31,6 +32,20 @@ class DotStatus(IntEnum):
     """Seen by no camera; placed by its neighbours and the images (MRF2)."""
     GAP_FILLED = 4
     """Filled in time from neighbouring frames (temporal layer)."""
+
+
+class FitFailure(IntEnum):
+    """Why a frame's model fit was rejected (``docs/model_fitting.md``, sanity checks)."""
+
+    NONE = 0
+    NOTHING_TO_FIT = 1
+    """Fewer than three feasible points and no usable previous frame."""
+    FOLDED = 2
+    """A long edge shorter than its two solid edges allow, or rows out of order along the tape."""
+    FLIPPED = 3
+    """The rows run against the up axis, or left and right are swapped against the cameras."""
+    TORN = 4
+    """A solid edge shorter than half or longer than twice its layout length."""
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -68,7 +83,10 @@ class TapeFit:
     status : (D,) :class:`DotStatus` values
     n_cams : (D,) number of cameras whose blob supports the dot
     residual_px : (D,) mean reprojection residual to supporting blobs (NaN if none)
-    energies : named energy terms of the final state
+    energies : named energy terms of the final state (numbers only)
+    failure : why the fit was rejected (:class:`FitFailure`; ``NONE`` for a kept fit)
+    template_source : how the template was initialised: ``"search"``, ``"warm"`` (previous frame),
+        ``"plain"``, or ``""`` when no template was placed
     """
 
     positions_m: FloatArray
@@ -76,6 +94,8 @@ class TapeFit:
     n_cams: NDArray[np.int16]
     residual_px: FloatArray
     energies: dict[str, float] = field(default_factory=dict)
+    failure: FitFailure = FitFailure.NONE
+    template_source: str = ""
 
     def __post_init__(self) -> None:
         set_frozen(self, "positions_m", self.positions_m, shape=(None, 3))
@@ -84,6 +104,11 @@ class TapeFit:
         set_frozen(self, "n_cams", self.n_cams, dtype=np.int16, shape=(n,))
         set_frozen(self, "residual_px", self.residual_px, shape=(n,))
         object.__setattr__(self, "energies", dict(self.energies))
+        object.__setattr__(self, "failure", FitFailure(self.failure))
+
+    @property
+    def ok(self) -> bool:
+        return self.failure == FitFailure.NONE
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -193,13 +218,15 @@ class EdgeSelection:
     points : the candidate points
     edges : (E, 2) candidate edges, indices into ``points``
     selected : (E,) bool, the LP's choice
-    diagnostics : counts, LP status, n_e used, solve time (str/int/float values)
+    diagnostics : counts, LP status, n_e used, solve time (str/int/float values, as the track stores them)
+    lp_status : the final solver status, or None when no program was solved (nothing to select from)
     """
 
     points: CandidatePoints
     edges: NDArray[np.int64]
     selected: NDArray[np.bool_]
     diagnostics: dict[str, object] = field(default_factory=dict)
+    lp_status: LpStatus | None = None
 
     def __post_init__(self) -> None:
         set_frozen(self, "edges", np.asarray(self.edges, dtype=np.int64).reshape(-1, 2), dtype=np.int64,

@@ -15,7 +15,8 @@ import tomli_w
 from spinemocap.errors import CalibrationError, PluginError
 from spinemocap.geometry import Camera, Rig
 from spinemocap.geometry.camera import rodrigues_to_matrix
-from spinemocap.io.calibration import natural_key, read_calibration, rig_to_toml, write_calibration
+from spinemocap.io.anipose_toml import natural_key
+from spinemocap.io.calibration import read_calibration, rig_to_toml, write_calibration
 from spinemocap.plugin.registry import Registry
 
 
@@ -57,7 +58,7 @@ def write_doc(path: Path, doc: dict[str, Any]) -> Path:
 def test_write_then_read_round_trips(tmp_path: Path, registry: Registry) -> None:
     rig = make_rig(3)
     path = write_calibration(rig, tmp_path / "calibration.toml", metadata={"note": "test"})
-    back = read_calibration(path, registry=registry)
+    back = read_calibration(path, readers=registry.calibration_readers.records())
     assert back.names == rig.names
     for a, b in zip(rig, back, strict=True):
         assert a.size_px == b.size_px
@@ -109,7 +110,7 @@ error = 0.0
 def test_reads_pose2sim_file(tmp_path: Path, registry: Registry) -> None:
     path = tmp_path / "Calib_board.toml"
     path.write_text(POSE2SIM_TEXT, encoding="utf-8")
-    rig = read_calibration(path, registry=registry)
+    rig = read_calibration(path, readers=registry.calibration_readers.records())
     assert rig.names == ("cam_01", "cam_02")
     cam = rig[0]
     assert cam.size_px == (1088, 1920)  # floats with whole values are accepted, as Pose2Sim writes them
@@ -121,7 +122,7 @@ def test_reads_pose2sim_file(tmp_path: Path, registry: Registry) -> None:
 def test_camera_tables_in_numeric_order(tmp_path: Path, registry: Registry) -> None:
     doc = {f"cam_{i}": camera_table(f"C{i}") for i in (10, 2, 1, 0, 11, 3)}
     doc["metadata"] = {"adjusted": False}
-    rig = read_calibration(write_doc(tmp_path / "c.toml", doc), registry=registry)
+    rig = read_calibration(write_doc(tmp_path / "c.toml", doc), readers=registry.calibration_readers.records())
     assert rig.names == ("C0", "C1", "C2", "C3", "C10", "C11")
 
 
@@ -135,7 +136,7 @@ def test_natural_key() -> None:
 def test_table_name_is_the_default_camera_name(tmp_path: Path, registry: Registry) -> None:
     table = camera_table()
     del table["name"]
-    rig = read_calibration(write_doc(tmp_path / "c.toml", {"left": table}), registry=registry)
+    rig = read_calibration(write_doc(tmp_path / "c.toml", {"left": table}), readers=registry.calibration_readers.records())
     assert rig.names == ("left",)
 
 
@@ -143,7 +144,7 @@ def test_table_name_is_the_default_camera_name(tmp_path: Path, registry: Registr
 def test_four_or_five_distortion_coefficients(tmp_path: Path, registry: Registry,
                                                coefficients: list[float]) -> None:
     doc = {"cam_0": camera_table(distortions=coefficients)}
-    cam = read_calibration(write_doc(tmp_path / "c.toml", doc), registry=registry)[0]
+    cam = read_calibration(write_doc(tmp_path / "c.toml", doc), readers=registry.calibration_readers.records())[0]
     expected = np.zeros(5)
     expected[: len(coefficients)] = coefficients
     np.testing.assert_array_equal(cam.distortion, expected)
@@ -152,31 +153,31 @@ def test_four_or_five_distortion_coefficients(tmp_path: Path, registry: Registry
 def test_translation_unit_mm(tmp_path: Path, registry: Registry) -> None:
     doc = {"cam_0": camera_table(translation=[500.0, -200.0, 3000.0])}
     path = write_doc(tmp_path / "c.toml", doc)
-    cam_mm = read_calibration(path, translation_unit="mm", registry=registry)[0]
+    cam_mm = read_calibration(path, translation_unit="mm", readers=registry.calibration_readers.records())[0]
     np.testing.assert_allclose(cam_mm.translation_m, [0.5, -0.2, 3.0])
-    cam_m = read_calibration(path, registry=registry)[0]  # metres by default
+    cam_m = read_calibration(path, readers=registry.calibration_readers.records())[0]  # metres by default
     np.testing.assert_allclose(cam_m.translation_m, [500.0, -200.0, 3000.0])
     with pytest.raises(CalibrationError, match="translation unit 'cm'; choose one of: m, mm"):
-        read_calibration(path, translation_unit="cm", registry=registry)  # type: ignore[arg-type]
+        read_calibration(path, translation_unit="cm", readers=registry.calibration_readers.records())  # type: ignore[arg-type]
 
 
 def test_rotation_matrix_accepted(tmp_path: Path, registry: Registry) -> None:
     rvec = np.array([0.1, -0.2, 0.3])
     doc = {"cam_0": camera_table(rotation=rodrigues_to_matrix(rvec).tolist())}
-    cam = read_calibration(write_doc(tmp_path / "c.toml", doc), registry=registry)[0]
+    cam = read_calibration(write_doc(tmp_path / "c.toml", doc), readers=registry.calibration_readers.records())[0]
     np.testing.assert_allclose(cam.rotation_rodrigues, rvec, atol=1e-12)
 
 
 def test_reader_choice_errors(tmp_path: Path, registry: Registry) -> None:
     path = write_doc(tmp_path / "c.yaml", {"cam_0": camera_table()})
     with pytest.raises(CalibrationError, match=r"no calibration reader for '\.yaml' files; readable: \.toml"):
-        read_calibration(path, registry=registry)
-    rig = read_calibration(path, reader="anipose-toml", registry=registry)  # explicit reader: any suffix
+        read_calibration(path, readers=registry.calibration_readers.records())
+    rig = read_calibration(path, reader="anipose-toml", readers=registry.calibration_readers.records())  # explicit reader: any suffix
     assert rig.names == ("A",)
     with pytest.raises(PluginError, match="choose one of: anipose-toml"):
-        read_calibration(path, reader="qualisys", registry=registry)
+        read_calibration(path, reader="qualisys", readers=registry.calibration_readers.records())
     with pytest.raises(CalibrationError, match="calibration file not found"):
-        read_calibration(tmp_path / "missing.toml", registry=registry)
+        read_calibration(tmp_path / "missing.toml", readers=registry.calibration_readers.records())
 
 
 # --- bad files: one clear CalibrationError naming file, table and key ------------------------------------
@@ -271,7 +272,7 @@ def test_at_least_eight_kinds_of_bad_file() -> None:
 
 def _assert_one_clear_error(path: Path, registry: Registry, fragments: list[str]) -> None:
     with pytest.raises(CalibrationError) as info:
-        read_calibration(path, registry=registry)
+        read_calibration(path, readers=registry.calibration_readers.records())
     message = str(info.value)
     assert "\n" not in message, message
     assert message.startswith(f"{path}: "), message  # names the file

@@ -18,9 +18,9 @@ from spinemocap_detectors._perforations import find_perforations, lattice_eviden
 from spinemocap_detectors.classical import ClassicalTapeDetector
 from test_detect_drawing import SKIN_RGB, draw_tape
 
-from spinemocap.cli.evaluate_cmd import evaluate_track
 from spinemocap.config import resolve_config
 from spinemocap.evaluation.detections import mask_iou
+from spinemocap.evaluation.tracks import evaluate_track
 from spinemocap.io.ground_truth import load_ground_truth
 from spinemocap.io.session import open_session
 from spinemocap.synth import make_capture

@@ -108,7 +108,7 @@ VALID_CALIBRATION = tomli_w.dumps({"cam_0": _camera_table("A"), "cam_1": _camera
 
 def _check_calibration(path: Path, registry: Registry) -> None:
     try:
-        rig = read_calibration(path, registry=registry)
+        rig = read_calibration(path, readers=registry.calibration_readers.records())
     except CalibrationError as exc:
         _assert_clear(exc, path)
         return
@@ -294,7 +294,7 @@ def test_fuzz_helpers_reach_the_deep_checks(workdir: Path, registry: Registry) -
     """The near-valid strategies are not vacuous: an unmutated document is accepted."""
     path = workdir / "valid.toml"
     path.write_text(VALID_CALIBRATION, encoding="utf-8")
-    assert read_calibration(path, registry=registry).names == ("A", "B")
+    assert read_calibration(path, readers=registry.calibration_readers.records()).names == ("A", "B")
     doc = copy.deepcopy({"name": "t", "units": "mm", "dot_diameter": 10, "tape_width": 50,
                          "dots": [{"label": "a", "x": 0, "y": 0}, {"label": "b", "x": 0, "y": 22}]})
     assert layout_from_json_text(json.dumps(doc)).n_e == 1

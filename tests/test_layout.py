@@ -270,14 +270,14 @@ def test_layout_constructor_checks() -> None:
 # --- resolving a layout by name or by path -----------------------------------------------------------------
 def test_resolve_layout(tmp_path: Path) -> None:
     registry = Registry.load(load_entry_points=False)
-    assert resolve_layout("kinesio-5cm", registry=registry).n_dots == 22
-    assert resolve_layout("kinesio-5cm", rows=5, registry=registry).n_dots == 12
+    assert resolve_layout("kinesio-5cm", layouts=registry.layouts).n_dots == 22
+    assert resolve_layout("kinesio-5cm", rows=5, layouts=registry.layouts).n_dots == 12
     with pytest.raises(PluginError, match="unknown layout 'kinesio-9cm'; choose one of: kinesio-5cm"):
-        resolve_layout("kinesio-9cm", registry=registry)
+        resolve_layout("kinesio-9cm", layouts=registry.layouts)
     path = tmp_path / "t.json"
     path.write_text(json.dumps(layout_doc()), encoding="utf-8")
-    assert resolve_layout(str(path), registry=registry).name == "my-tape"
+    assert resolve_layout(str(path), layouts=registry.layouts).name == "my-tape"
     with pytest.raises(LayoutError, match="row count applies to named layouts"):
-        resolve_layout(str(path), rows=5, registry=registry)
+        resolve_layout(str(path), rows=5, layouts=registry.layouts)
     with pytest.raises(LayoutError, match="cannot read"):
-        resolve_layout(str(tmp_path / "nope.json"), registry=registry)
+        resolve_layout(str(tmp_path / "nope.json"), layouts=registry.layouts)

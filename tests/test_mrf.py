@@ -16,7 +16,8 @@ from spinemocap.geometry.projector import Projector
 from spinemocap.layout import kinesio_layout
 from spinemocap.optim.pbp import PbpSchedule
 from spinemocap.plugin.registry import Registry
-from spinemocap.stages.fit.checks import FLIPPED, FOLDED, NOTHING_TO_FIT, TORN, check_fit
+from spinemocap.stages.fit.checks import check_fit
+from spinemocap.types import FitFailure
 from spinemocap.stages.fit.mrf1 import Mrf1Params, mrf1_continuous, mrf1_particle_bp
 from spinemocap.stages.fit.mrf2 import mrf2_continuous
 from spinemocap.stages.fit.template import initialise_template
@@ -115,7 +116,7 @@ def test_variant_estimates_every_dot_with_the_right_label_and_status(registry: R
         assert labels_correct(fit.positions_m * 1000, sim.truth_m)
         e = errors_mm(fit.positions_m * 1000, sim.truth_m)
         assert e.mean() < 1.0 and e.max() < 3.0
-        assert fit.energies["fit_ok"] == 1.0 and fit.energies["fit_failure"] == 0.0
+        assert fit.ok and fit.failure == FitFailure.NONE and fit.template_source == "search"
         for key in ("template_cost", "template_margin", "mrf1", "mrf2"):
             assert key in fit.energies
         # status follows the supporting cameras
@@ -137,7 +138,7 @@ def test_fast_warm_start_over_a_sequence(registry: Registry) -> None:
         sim = simulate_fit_problem(LAYOUT, RIG, pose, scenario, rng)
         fit = fast.fit(sim.problem, previous=previous)
         assert labels_correct(fit.positions_m * 1000, sim.truth_m), t
-        assert fit.energies["template_source"] == (1.0 if t else 0.0)
+        assert fit.template_source == ("warm" if t else "search")
         previous = fit
 
 
@@ -147,7 +148,7 @@ def test_a_frame_without_feasible_points_fails_and_says_so(registry: Registry) -
     empty = dataclasses.replace(p, selection=dataclasses.replace(p.selection, selected=np.zeros_like(p.selection.selected)))
     fit = registry.mrf_variants.get("fast").factory().fit(empty)
     assert np.all(fit.status == DotStatus.MISSING) and np.all(np.isnan(fit.positions_m))
-    assert fit.energies == {"fit_ok": 0.0, "fit_failure": float(NOTHING_TO_FIT)}
+    assert not fit.ok and fit.failure == FitFailure.NOTHING_TO_FIT and fit.energies == {}
 
 
 def test_checks_catch_folds_flips_and_tears() -> None:
@@ -155,20 +156,20 @@ def test_checks_catch_folds_flips_and_tears() -> None:
     truth = sim.truth_m * 1000
     up = np.array([0.0, 0.0, 1.0])
     towards = np.array([0.0, -1.0, 0.0])
-    assert check_fit(truth, LAYOUT, up, towards) == 0
+    assert check_fit(truth, LAYOUT, up, towards) == FitFailure.NONE
     upside_down = truth.copy()
     upside_down[:, 2] = 2 * truth[:, 2].mean() - truth[:, 2]
-    assert check_fit(upside_down, LAYOUT, up, towards) == FLIPPED
+    assert check_fit(upside_down, LAYOUT, up, towards) == FitFailure.FLIPPED
     mirrored = truth.copy()
     mirrored[:, 0] = -truth[:, 0]  # left and right swapped
-    assert check_fit(mirrored, LAYOUT, up, towards) == FLIPPED
+    assert check_fit(mirrored, LAYOUT, up, towards) == FitFailure.FLIPPED
     folded = truth.copy()
     top = LAYOUT.rows >= 6
     folded[top, 2] = 2 * truth[LAYOUT.rows == 5, 2].mean() - truth[top, 2]  # the top half folded down
-    assert check_fit(folded, LAYOUT, up, towards) in (FOLDED, TORN)
+    assert check_fit(folded, LAYOUT, up, towards) in (FitFailure.FOLDED, FitFailure.TORN)
     torn = truth.copy()
     torn[0] += np.array([0.0, 0.0, -40.0])
-    assert check_fit(torn, LAYOUT, up, towards) == TORN
+    assert check_fit(torn, LAYOUT, up, towards) == FitFailure.TORN
 
 
 def test_options_are_checked(registry: Registry) -> None:

@@ -52,7 +52,7 @@ def test_discovered_through_the_entry_point_with_its_source() -> None:
 
 
 def test_usable_by_name() -> None:
-    tape = resolve_layout(NAME)
+    tape = resolve_layout(NAME, layouts=Registry.load().layouts)
     assert tape.tape_width_mm == 75.0 and tape.n_rows == 9 and tape.n_dots == 31
     assert tape.row_counts() == (3, 4, 3, 4, 3, 4, 3, 4, 3)
     assert tape.labels[:7] == ("R01A", "R01B", "R01C", "R02A", "R02B", "R02C", "R02D")
@@ -60,10 +60,10 @@ def test_usable_by_name() -> None:
     # 5 rows × 2 + 4 rows × 3; 8 row pairs × 6 nearest pairs; long: 4 × 3 + 3 × 4.
     assert counts == {"transverse": 22, "longitudinal": 48, "long": 24}
     np.testing.assert_allclose(tape.xy_mm[tape.index("R02A")], [-22.5, 22.0])
-    small = resolve_layout(NAME, rows=5)
+    small = resolve_layout(NAME, rows=5, layouts=Registry.load().layouts)
     assert small.n_dots == 3 * 3 + 2 * 4
     with pytest.raises(LayoutError, match="odd row count"):
-        resolve_layout(NAME, rows=4)
+        resolve_layout(NAME, rows=4, layouts=Registry.load().layouts)
 
 
 def test_blocked_by_disable_plugins(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -72,7 +72,7 @@ def test_blocked_by_disable_plugins(monkeypatch: pytest.MonkeyPatch) -> None:
     assert NAME not in registry.layouts
     assert not registry.loaded.manager.has_plugin("tape_wide")
     with pytest.raises(PluginError, match=f"unknown layout '{NAME}'; choose one of: kinesio-5cm"):
-        resolve_layout(NAME, registry=registry)
+        resolve_layout(NAME, layouts=registry.layouts)
 
 
 def test_not_loaded_when_load_plugins_names_others(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -9,9 +9,9 @@ import cv2
 import numpy as np
 import pytest
 
-from spinemocap.cli.evaluate_cmd import evaluate_track
 from spinemocap.cli.main import run
 from spinemocap.config import FrameRange, resolve_config
+from spinemocap.evaluation.tracks import evaluate_track
 from spinemocap.io.track import read_track
 from spinemocap.synth import make_capture
 from spinemocap.tracking import Progress, run_track

@@ -4,8 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from spinemocap.geometry import Rig
-from spinemocap.io.anipose_toml import read_anipose_toml
+from spinemocap.api import Rig, read_anipose_toml
 
 
 class AniposeTomlReader:

@@ -2,8 +2,7 @@
 
 from __future__ import annotations
 
-from spinemocap.plugin.hookspecs import hookimpl
-from spinemocap.plugin.records import CalibrationReaderPlugin
+from spinemocap.api import CalibrationReaderPlugin, hookimpl
 from spinemocap_calibration.anipose import AniposeTomlReader
 
 

@@ -33,7 +33,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from spinemocap.errors import InputError
+from spinemocap.api import InputError
 from spinemocap_detectors._morphology import disc, enclosed_holes, fill_holes, hole_labels, u8
 from spinemocap_detectors._perforations import (
     Perforations,
@@ -199,7 +199,7 @@ class ClassicalTapeDetector:
         :meth:`learn` picks) from up to ``max_frames`` evenly spaced frames. Options of iterative
         trainers (epochs, …) do not apply.
         """
-        from spinemocap.io.session import open_session
+        from spinemocap.api import open_session
         from spinemocap_detectors.colour import save_colour_lut
         from spinemocap_detectors.training_data import load_samples
 

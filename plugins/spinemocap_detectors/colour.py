@@ -27,8 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.ndimage import gaussian_filter
 
-from spinemocap.errors import InputError
-from spinemocap.io.atomic import atomic_path
+from spinemocap.api import InputError, atomic_path
 
 FORMAT_NAME = "spinemocap-tape-colour"
 FORMAT_VERSION = 1

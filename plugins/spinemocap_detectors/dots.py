@@ -57,7 +57,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from spinemocap.types import Dots2D
+from spinemocap.api import Dots2D
 from spinemocap_detectors._dot_arcs import ArcHoles, find_arc_holes, reference_shapes
 from spinemocap_detectors._morphology import disc
 from spinemocap_detectors.classical import check_image

@@ -4,8 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from spinemocap.plugin.hookspecs import hookimpl
-from spinemocap.plugin.records import DotDetectorPlugin, TapeDetectorPlugin
+from spinemocap.api import DotDetectorPlugin, TapeDetectorPlugin, hookimpl
 
 
 def _classical(**options: Any) -> Any:

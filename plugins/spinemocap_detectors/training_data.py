@@ -28,7 +28,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from spinemocap.errors import InputError
+from spinemocap.api import InputError
 
 MAX_COCO_BYTES = 200_000_000
 MAX_IMAGE_PIXELS = 100_000_000
@@ -93,8 +93,7 @@ def _sample(name: str, image: NDArray[np.uint8], mask: NDArray[np.bool_], group:
 def synthetic_samples(session: Path, *, image_size: int, max_frames: int | None = None,
                       progress: Callable[[int, int], None] | None = None) -> list[MaskSample]:
     """Every camera image of (up to ``max_frames`` evenly spaced) frames of a synthetic capture."""
-    from spinemocap.io.ground_truth import load_ground_truth
-    from spinemocap.io.session import open_session
+    from spinemocap.api import load_ground_truth, open_session
 
     truth = load_ground_truth(session)
     samples: list[MaskSample] = []

@@ -17,9 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from spinemocap.errors import ExportError
-from spinemocap.io.atomic import write_text_atomic
-from spinemocap.types import DotStatus, Trajectories
+from spinemocap.api import DotStatus, ExportError, Trajectories, write_text_atomic
 
 HEADER = "frame,time_s,label,x_mm,y_mm,z_mm,status,n_cams,residual_mm"
 

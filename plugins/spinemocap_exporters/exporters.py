@@ -5,8 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from spinemocap.errors import ExportError
-from spinemocap.types import Trajectories
+from spinemocap.api import ExportError, Trajectories
 
 
 def _merge(defaults: dict[str, Any], options: dict[str, Any], allowed: frozenset[str] | set[str], name: str) -> dict[str, Any]:
@@ -26,7 +25,7 @@ class C3dExporter:
         self.defaults = _merge({}, defaults, self.options, "c3d")
 
     def export(self, trajectories: Trajectories, out: Path, **options: Any) -> list[Path]:
-        from spinemocap.export.c3d import write_c3d
+        from spinemocap.api import write_c3d
 
         return [write_c3d(trajectories, out, **_merge(self.defaults, options, self.options, "c3d"))]
 
@@ -40,7 +39,7 @@ class TrcExporter:
         self.defaults = _merge({}, defaults, self.options, "trc")
 
     def export(self, trajectories: Trajectories, out: Path, **options: Any) -> list[Path]:
-        from spinemocap.export.trc import write_trc
+        from spinemocap.api import write_trc
 
         merged = _merge(self.defaults, options, self.options, "trc")
         merged.pop("layout", None)
@@ -62,7 +61,7 @@ class OpenSimExporter:
     def export(self, trajectories: Trajectories, out: Path, **options: Any) -> list[Path]:
         from dataclasses import fields
 
-        from spinemocap.export.opensim.export import OpenSimOptions, export_opensim
+        from spinemocap.api import OpenSimOptions, export_opensim
 
         allowed = {f.name for f in fields(OpenSimOptions)} | {"layout", "progress"}
         merged = _merge(_merge({}, self.defaults, allowed, "opensim"), options, allowed, "opensim")

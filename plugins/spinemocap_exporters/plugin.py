@@ -8,8 +8,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from spinemocap.plugin.hookspecs import hookimpl
-from spinemocap.plugin.records import ExporterPlugin
+from spinemocap.api import ExporterPlugin, hookimpl
 
 
 def _c3d(**options: Any) -> Any:

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-from spinemocap.layout import TapeLayout, kinesio_layout
-from spinemocap.plugin.hookspecs import hookimpl
-from spinemocap.plugin.records import LayoutPlugin
+from spinemocap.api import LayoutPlugin, TapeLayout, hookimpl, kinesio_layout
 
 
 def kinesio_5cm(rows: int | None = None) -> TapeLayout:

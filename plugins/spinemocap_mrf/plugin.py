@@ -2,8 +2,7 @@
 
 from __future__ import annotations
 
-from spinemocap.plugin.hookspecs import hookimpl
-from spinemocap.plugin.records import MrfPlugin
+from spinemocap.api import MrfPlugin, hookimpl
 
 
 def _make_pbp(**options: object) -> object:

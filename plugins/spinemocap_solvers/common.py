@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from spinemocap.optim.lp import BinaryProgram, LpResult, LpStatus
+from spinemocap.api import BinaryProgram, LpResult, LpStatus
 
 
 def validate_limits(time_limit_s: float, mip_gap: float) -> None:

@@ -13,8 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from spinemocap.errors import PluginError
-from spinemocap.optim.lp import BinaryProgram, LpResult, LpStatus
+from spinemocap.api import BinaryProgram, LpResult, LpStatus, PluginError
 from spinemocap_solvers.common import split_rows, trivial_result, validate_limits
 
 SIZE_LIMIT_ERRNO = 10010  # GRB.Error.SIZE_LIMIT_EXCEEDED

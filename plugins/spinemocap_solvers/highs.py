@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from spinemocap.optim.lp import BinaryProgram, LpResult, LpStatus
+from spinemocap.api import BinaryProgram, LpResult, LpStatus
 from spinemocap_solvers.common import trivial_result, validate_limits
 
 

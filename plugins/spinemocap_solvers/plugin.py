@@ -8,8 +8,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from spinemocap.plugin.hookspecs import hookimpl
-from spinemocap.plugin.records import SolverPlugin
+from spinemocap.api import SolverPlugin, hookimpl
 
 DEFAULT_SOLVER = "highs"
 

@@ -12,8 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from spinemocap.errors import PluginError
-from spinemocap.optim.lp import BinaryProgram, LpResult, LpStatus
+from spinemocap.api import BinaryProgram, LpResult, LpStatus, PluginError
 from spinemocap_solvers.common import trivial_result, validate_limits
 
 # Option names for (time limit in s, relative MIP gap) of solvers reached through ``solver.options``.

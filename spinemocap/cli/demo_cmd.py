@@ -19,15 +19,15 @@ def demo(
     quiet: Annotated[bool, typer.Option("--quiet", "-q")] = False,
 ) -> None:
     """The built-in demo: synth → track → export C3D → evaluate against ground truth."""
-    from spinemocap.cli.evaluate_cmd import evaluate_track
     from spinemocap.cli.progress import progress_bar
     from spinemocap.cli.track_cmd import summary_lines
     from spinemocap.config import FrameRange, resolve_config
-    from spinemocap.evaluation.tracks import format_evaluation
+    from spinemocap.evaluation.tracks import evaluate_track, format_evaluation
     from spinemocap.plugin.registry import Registry
     from spinemocap.synth import make_capture
     from spinemocap.tracking import Progress, run_track
 
+    registry = Registry.load()
     root = out if out is not None else Path(tempfile.mkdtemp(prefix="spinemocap-demo-"))
     session = root / "session"
     typer.echo(f"rendering a {preset} synthetic capture ({frames} frames) into {session}")
@@ -37,12 +37,12 @@ def demo(
     config = resolve_config({"mrf": mrf, "frames": FrameRange(start=0, stop=frames).model_dump()})
     track_path = root / "track.npz"
     with progress_bar("tracking", quiet=quiet) as update:
-        track = run_track(session, track_path, config, restart=True,
+        track = run_track(session, track_path, config, restart=True, registry=registry,
                           progress=lambda p: update(p.done, p.failed, p.total) if isinstance(p, Progress) else None)
     for line in summary_lines(track):
         typer.echo(line)
     c3d_path = root / "track.c3d"
-    Registry.load().exporters.get("c3d").factory().export(track.trajectories, c3d_path)
+    registry.exporters.get("c3d").factory().export(track.trajectories, c3d_path)
     typer.echo(f"wrote {track_path} and {c3d_path}")
     typer.echo("")
     typer.echo("accuracy against the ground truth:")

@@ -5,13 +5,16 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import numpy as np
 import typer
 
 from spinemocap.errors import SessionError, UsageError
 from spinemocap.types import Dots2D, FrameDetections
+
+if TYPE_CHECKING:
+    from spinemocap.plugin.registry import Registry
 
 
 def parse_options(pairs: list[str] | None, what: str) -> dict[str, Any]:
@@ -28,11 +31,8 @@ def parse_options(pairs: list[str] | None, what: str) -> dict[str, Any]:
     return options
 
 
-def build_detector(kind: str, name: str, options: dict[str, Any]) -> Any:
+def build_detector(registry: Registry, kind: str, name: str, options: dict[str, Any]) -> Any:
     """Build a tape or dot detector from the registry; bad options are a usage error."""
-    from spinemocap.plugin.registry import Registry
-
-    registry = Registry.load()
     record = registry.tape_detectors.get(name) if kind == "tape" else registry.dot_detectors.get(name)
     try:
         return record.factory(**options)
@@ -81,6 +81,8 @@ def detect(
     from spinemocap.config import FrameRange
     from spinemocap.io.detections import DetectionsMeta, build_detections, write_detections
     from spinemocap.io.session import FrameReadError, open_session
+    from spinemocap.pipeline import learn_from_session
+    from spinemocap.plugin.registry import Registry
     from spinemocap.stages.detect import detect_frame
 
     if learn_colour < 0:
@@ -90,22 +92,19 @@ def detect(
         tape_options["weights"] = str(weights)
     dot_options = parse_options(dot_option, "--dot-option")
     camera_list = [c.strip() for c in cameras.split(",") if c.strip()] if cameras else None
-    tape_detector = build_detector("tape", detector, tape_options)
-    dot_detector = build_detector("dot", dots, dot_options)
+    registry = Registry.load()
+    tape_detector = build_detector(registry, "tape", detector, tape_options)
+    dot_detector = build_detector(registry, "dot", dots, dot_options)
     notes: list[str] = []
     with open_session(session, cameras=camera_list, trim=trim) as sess:
         indices = list((FrameRange.parse(frames) if frames else FrameRange()).indices(sess.n_frames))
         if not indices:
             raise SessionError(f"no frames selected (the session has {sess.n_frames})", path=session)
         if learn_colour and weights is None and hasattr(tape_detector, "learn"):
-            picks = sorted({indices[round(i)] for i in np.linspace(0, len(indices) - 1, learn_colour)})
-            sample = [im for i in picks for im in sess.read_frame(i)]
-            try:
-                tape_detector = tape_detector.learn(sample)
-                notes.append(f"tape colour learned from frames {picks} (all cameras)")
-            except ValueError as exc:
-                notes.append(f"tape colour not learned ({exc}); colours found per image")
-                typer.echo(f"note: {notes[-1]}", err=True)
+            tape_detector, note = learn_from_session(tape_detector, sess, indices, learn_colour)
+            notes.append(f"tape colour {note}")
+            if note.startswith("not learned"):
+                typer.echo(f"note: {notes[-1]}; colours found per image", err=True)
         results: list[FrameDetections] = []
         failed: dict[str, str] = {}
         n_cams = len(sess.camera_names)

@@ -50,7 +50,9 @@ def train(
             raise UsageError("--init-weights is for the maskrcnn detector")
         if not init_weights.is_file():
             raise UsageError(f"initial weights not found: {init_weights}")
-    model = build_detector("tape", detector, options)
+    from spinemocap.plugin.registry import Registry
+
+    model = build_detector(Registry.load(), "tape", detector, options)
     if not hasattr(model, "train"):
         raise PluginError(f"tape detector {detector!r} cannot be trained")
     last_epoch: list[str] = []

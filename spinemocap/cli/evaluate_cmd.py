@@ -8,28 +8,9 @@ from typing import Annotated
 
 import typer
 
-from spinemocap.errors import TrackFileError
-from spinemocap.evaluation.tracks import Evaluation, evaluate_positions, format_evaluation
+from spinemocap.evaluation.tracks import evaluate_track, format_evaluation
 from spinemocap.io.atomic import write_text_atomic
-from spinemocap.io.track import Track, read_track
-
-
-def evaluate_track(track: Track, ground_truth_path: str | Path) -> Evaluation:
-    """Evaluate a track against the ground truth of a synthetic session (or its GT folder)."""
-    from spinemocap.io.ground_truth import load_ground_truth
-
-    gt = load_ground_truth(ground_truth_path)
-    if tuple(gt.labels) != tuple(track.meta.labels):
-        raise TrackFileError(f"ground truth has dots {len(gt.labels)} ({gt.labels[0]}…), the track "
-                             f"{len(track.meta.labels)} ({track.meta.labels[0]}…): not the same layout",
-                             path=ground_truth_path)
-    frames = track.frames
-    if len(frames) and frames.max() >= len(gt.dots_m):
-        raise TrackFileError(f"track frame {int(frames.max())} is beyond the ground truth's {len(gt.dots_m)} frames",
-                             path=ground_truth_path)
-    cams = [list(gt.camera_names).index(n) for n in track.rig.names if n in gt.camera_names]
-    views = gt.visible[frames][:, :, cams].sum(axis=-1)
-    return evaluate_positions(frames, track.positions_m, track.status, gt.dots_m[frames], views)
+from spinemocap.io.track import read_track
 
 
 def evaluate(

@@ -29,7 +29,7 @@ def layouts(
             state = "" if entry.available else f"  (unavailable: {entry.unavailable_reason})"
             typer.echo(f"{entry.record.name:<{name_w}} {entry.source:<{source_w}} {entry.record.description}{state}")
         return
-    layout = resolve_layout(name, rows=rows, registry=registry)
+    layout = resolve_layout(name, rows=rows, layouts=registry.layouts)
     info = layout.describe()
     for key, value in info.items():
         typer.echo(f"{key:<22} {value}")

@@ -109,8 +109,8 @@ def _track(session: Path, n_frames: int, config_values: dict[str, Any]) -> tuple
     """Track and evaluate; returns (evaluation, reason it is unavailable, seconds, failed frames)."""
     t0 = time.perf_counter()
     try:
-        from spinemocap.cli.evaluate_cmd import evaluate_track
         from spinemocap.config import resolve_config
+        from spinemocap.evaluation.tracks import evaluate_track
         from spinemocap.tracking import run_track
 
         config = resolve_config({**config_values, "frames": {"start": 0, "stop": n_frames}})

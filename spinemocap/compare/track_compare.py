@@ -74,7 +74,7 @@ def compare_track(track: Track, *, mesh: MeshSequence | None = None, truth_sessi
     gt = None
     truth_frames = truth_dots = None
     if truth_session is not None:
-        from spinemocap.cli.evaluate_cmd import evaluate_track
+        from spinemocap.evaluation.tracks import evaluate_track
         from spinemocap.io.ground_truth import load_ground_truth
 
         gt = load_ground_truth(truth_session)

@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from spinemocap.errors import TrackFileError
+from spinemocap.io.ground_truth import load_ground_truth
+from spinemocap.io.track import Track
 from spinemocap.types import DotStatus
 
 VIEW_BINS: tuple[str, ...] = ("0", "1", "2", "3", "4+")
@@ -129,3 +133,19 @@ def format_evaluation(ev: Evaluation) -> list[str]:
         if s.n:
             lines.append(f"{name:<18} {s.n:>7} {s.mean_mm:>9.3f} {s.median_mm:>8.3f} {s.p95_mm:>8.3f}")
     return lines
+
+
+def evaluate_track(track: Track, ground_truth_path: str | Path) -> Evaluation:
+    """Evaluate a track against the ground truth of a synthetic session (or its GT folder)."""
+    gt = load_ground_truth(ground_truth_path)
+    if tuple(gt.labels) != tuple(track.meta.labels):
+        raise TrackFileError(f"ground truth has dots {len(gt.labels)} ({gt.labels[0]}…), the track "
+                             f"{len(track.meta.labels)} ({track.meta.labels[0]}…): not the same layout",
+                             path=ground_truth_path)
+    frames = track.frames
+    if len(frames) and frames.max() >= len(gt.dots_m):
+        raise TrackFileError(f"track frame {int(frames.max())} is beyond the ground truth's {len(gt.dots_m)} frames",
+                             path=ground_truth_path)
+    cams = [list(gt.camera_names).index(n) for n in track.rig.names if n in gt.camera_names]
+    views = gt.visible[frames][:, :, cams].sum(axis=-1)
+    return evaluate_positions(frames, track.positions_m, track.status, gt.dots_m[frames], views)

@@ -7,6 +7,7 @@ files embed it), so the core parses it; the ``anipose-toml`` reader plugin calls
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -17,11 +18,28 @@ from spinemocap.errors import CalibrationError
 from spinemocap.geometry import Camera, Rig
 from spinemocap.geometry.camera import matrix_to_rodrigues
 from spinemocap.io._files import read_text_limited
-from spinemocap.io.calibration import MAX_CALIBRATION_BYTES, natural_key
 
 MAX_IMAGE_PIXELS = 200_000_000
 MAX_CAMERAS = 256
 _UNIT_SCALE = {"m": 1.0, "mm": 1e-3}
+
+MAX_CALIBRATION_BYTES = 5_000_000
+
+
+def natural_key(name: str) -> tuple[object, ...]:
+    """Sort key that orders ``cam_2`` before ``cam_10``.
+
+    Text and digit runs alternate (text at even positions); a digit run compares by its value
+    without ``int()``, so any number of digits and any Unicode decimal digits are fine.
+    """
+    key: list[object] = []
+    for i, part in enumerate(re.split(r"(\d+)", name)):
+        if i % 2:
+            digits = part.lstrip("0") or "0"
+            key.append((len(digits), digits))
+        else:
+            key.append(part)
+    return tuple(key)
 
 
 def _only_numbers(value: Any) -> bool:

@@ -2,35 +2,22 @@
 
 from __future__ import annotations
 
-import re
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
 import tomli_w
 
-from spinemocap.errors import CalibrationError
+from spinemocap.errors import CalibrationError, PluginError
 from spinemocap.geometry import Rig
+from spinemocap.io.anipose_toml import read_anipose_toml
 from spinemocap.io.atomic import write_text_atomic
+from spinemocap.plugin.records import CalibrationReaderPlugin
 
 TranslationUnit = Literal["m", "mm"]
-MAX_CALIBRATION_BYTES = 5_000_000
-
-
-def natural_key(name: str) -> tuple[object, ...]:
-    """Sort key that orders ``cam_2`` before ``cam_10``.
-
-    Text and digit runs alternate (text at even positions); a digit run compares by its value
-    without ``int()``, so any number of digits and any Unicode decimal digits are fine.
-    """
-    key: list[object] = []
-    for i, part in enumerate(re.split(r"(\d+)", name)):
-        if i % 2:
-            digits = part.lstrip("0") or "0"
-            key.append((len(digits), digits))
-        else:
-            key.append(part)
-    return tuple(key)
+TOML_READER = "anipose-toml"
+"""The name of the built-in reader of Anipose/Pose2Sim TOML files."""
 
 
 def rig_to_toml(rig: Rig, *, metadata: dict[str, object] | None = None) -> str:
@@ -54,24 +41,43 @@ def write_calibration(rig: Rig, path: str | Path, *, metadata: dict[str, object]
     return write_text_atomic(path, rig_to_toml(rig, metadata=metadata))
 
 
-def read_calibration(path: str | Path, *, reader: str | None = None,
-                     translation_unit: TranslationUnit = "m", registry: object | None = None) -> Rig:
-    """Read a calibration with the reader plugin ``reader`` or the one claiming the file's suffix."""
-    from spinemocap.plugin.registry import Registry
+def read_calibration(path: str | Path, *, readers: Sequence[CalibrationReaderPlugin] = (),
+                     reader: str | None = None, translation_unit: TranslationUnit = "m") -> Rig:
+    """Read a calibration file into a :class:`~spinemocap.geometry.Rig`.
 
+    Parameters
+    ----------
+    path : the calibration file.
+    readers : the calibration reader plugins to choose from (``registry.calibration_readers.records()``),
+        first match wins. Without them, only the Anipose/Pose2Sim TOML format (``anipose-toml``,
+        :mod:`spinemocap.io.anipose_toml`) is read.
+    reader : a reader by name (any suffix); default: the first reader claiming the file's suffix.
+    translation_unit : ``"m"`` or ``"mm"``, the unit of the file's translations.
+    """
     path = Path(path)
     if not path.is_file():
         raise CalibrationError("calibration file not found", path=path)
-    reg = registry if isinstance(registry, Registry) else Registry.load()
     if reader is None:
-        matches = [e.record.name for e in reg.calibration_readers if path.suffix.lower() in e.record.suffixes]
+        matches = [r for r in readers if path.suffix.lower() in r.suffixes] if readers else (
+            [None] if path.suffix.lower() == ".toml" else [])
         if not matches:
-            known = sorted({s for e in reg.calibration_readers for s in e.record.suffixes})
+            known = sorted({s for r in readers for s in r.suffixes} | (set() if readers else {".toml"}))
             raise CalibrationError(f"no calibration reader for {path.suffix!r} files; readable: {', '.join(known)}", path=path)
-        reader = matches[0]
-    rig = reg.calibration_readers.get(reader).factory().read(path, translation_unit=translation_unit)
+        chosen = matches[0]
+    else:
+        by_name = {r.name: r for r in readers}
+        if reader in by_name:
+            chosen = by_name[reader]
+        elif reader == TOML_READER and not readers:
+            chosen = None
+        else:
+            known = ", ".join(sorted(by_name) or [TOML_READER])
+            raise PluginError(f"unknown calibration reader {reader!r}; choose one of: {known}")
+    name = TOML_READER if chosen is None else chosen.name
+    rig = (read_anipose_toml(path, translation_unit=translation_unit) if chosen is None
+           else chosen.factory().read(path, translation_unit=translation_unit))
     if not isinstance(rig, Rig):
-        raise CalibrationError(f"reader {reader!r} returned {type(rig).__name__}, not a Rig", path=path)
+        raise CalibrationError(f"reader {name!r} returned {type(rig).__name__}, not a Rig", path=path)
     if not np.all([np.all(np.isfinite(c.matrix)) for c in rig]):
         raise CalibrationError("non-finite intrinsics", path=path)
     return rig

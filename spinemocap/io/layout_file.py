@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Literal
+from typing import Literal, Protocol
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -12,6 +12,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from spinemocap.errors import LayoutError
 from spinemocap.io._files import read_text_limited, validation_message
 from spinemocap.layout import MAX_DOTS, TapeLayout
+from spinemocap.plugin.records import LayoutPlugin
 
 MAX_LAYOUT_BYTES = 10_000_000
 _UNIT_TO_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
@@ -79,16 +80,23 @@ def layout_to_json(layout: TapeLayout) -> str:
     return model.model_dump_json(indent=2)
 
 
-def resolve_layout(name_or_path: str, *, rows: int | None = None, registry: object | None = None) -> TapeLayout:
-    """A layout by plugin name, or from a JSON file path (anything ending in .json or existing)."""
-    from spinemocap.plugin.registry import Registry
+class LayoutSource(Protocol):
+    """Where named layouts come from: ``registry.layouts`` (``get(name)`` raises for an unknown name)."""
 
+    def get(self, name: str) -> LayoutPlugin: ...
+
+
+def resolve_layout(name_or_path: str, *, rows: int | None = None, layouts: LayoutSource | None = None) -> TapeLayout:
+    """A layout from a JSON file path (anything ending in .json or existing), or by plugin name
+    from ``layouts`` (``registry.layouts``)."""
     if name_or_path.endswith(".json") or Path(name_or_path).is_file():
         if rows is not None:
             raise LayoutError("a row count applies to named layouts, not to layout files", path=name_or_path)
         return read_layout_file(name_or_path)
-    reg = registry if isinstance(registry, Registry) else Registry.load()
-    record = reg.layouts.get(name_or_path)
+    if layouts is None:
+        raise LayoutError(f"layout {name_or_path!r} is neither a layout file nor resolvable: no layout plugins "
+                          "were given (pass layouts=registry.layouts)")
+    record = layouts.get(name_or_path)
     layout = record.factory(rows=rows)
     if not isinstance(layout, TapeLayout):
         raise LayoutError(f"layout plugin {name_or_path!r} returned {type(layout).__name__}, not a TapeLayout")

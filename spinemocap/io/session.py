@@ -24,6 +24,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from spinemocap.config import TrackConfig
 from spinemocap.errors import SessionError
 from spinemocap.geometry import Rig
 from spinemocap.io.calibration import calibration_rate_hz, read_calibration
@@ -223,3 +224,8 @@ class Session:
 def open_session(path: str | Path, **options: object) -> Session:
     """Open and validate a session folder; see :class:`Session` for options."""
     return Session(path, **options)  # type: ignore[arg-type]
+
+
+def open_session_for(path: str | Path, config: TrackConfig) -> Session:
+    """Open a session as a tracking configuration selects it (cameras, trim, translation unit)."""
+    return Session(path, cameras=config.cameras, trim=config.trim, translation_unit=config.translation_unit)

@@ -26,6 +26,7 @@ from collections.abc import Iterable
 import pluggy
 
 from spinemocap.plugin.records import (
+    RECORD_TYPES,
     CalibrationReaderPlugin,
     DotDetectorPlugin,
     ExporterPlugin,
@@ -124,12 +125,5 @@ def spinemocap_calibration_readers() -> Iterable[CalibrationReaderPlugin]:
     """
 
 
-HOOK_NAMES: tuple[str, ...] = (
-    "spinemocap_tape_detectors",
-    "spinemocap_dot_detectors",
-    "spinemocap_solvers",
-    "spinemocap_mrf_variants",
-    "spinemocap_layouts",
-    "spinemocap_exporters",
-    "spinemocap_calibration_readers",
-)
+HOOK_NAMES: tuple[str, ...] = tuple(record.hook for record in RECORD_TYPES)
+"""One hook per plugin kind, in the order of :data:`~spinemocap.plugin.records.RECORD_TYPES`."""

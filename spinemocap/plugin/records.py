@@ -9,7 +9,18 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
+
+if TYPE_CHECKING:
+    from spinemocap.layout import TapeLayout
+    from spinemocap.plugin.protocols import (
+        CalibrationReader,
+        DotDetector,
+        Exporter,
+        LpSolver,
+        MrfVariant,
+        TapeDetector,
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -21,41 +32,61 @@ class PluginRecord:
     check: Callable[[], str | None] | None = None
     """Optional availability check run after ``requires``; returns a reason or None."""
     kind: ClassVar[str] = "plugin"
+    """The kind's name (``spinemocap plugins`` lists by it)."""
+    hook: ClassVar[str] = ""
+    """The hook (:mod:`spinemocap.plugin.hookspecs`) that provides records of this kind."""
+    attribute: ClassVar[str] = ""
+    """The :class:`~spinemocap.plugin.registry.Registry` attribute holding this kind."""
 
 
 @dataclass(frozen=True, slots=True)
 class TapeDetectorPlugin(PluginRecord):
     """``factory(**options) -> TapeDetector``."""
 
+    factory: Callable[..., TapeDetector]
     kind: ClassVar[str] = "tape_detector"
+    hook: ClassVar[str] = "spinemocap_tape_detectors"
+    attribute: ClassVar[str] = "tape_detectors"
 
 
 @dataclass(frozen=True, slots=True)
 class DotDetectorPlugin(PluginRecord):
     """``factory(**options) -> DotDetector``."""
 
+    factory: Callable[..., DotDetector]
     kind: ClassVar[str] = "dot_detector"
+    hook: ClassVar[str] = "spinemocap_dot_detectors"
+    attribute: ClassVar[str] = "dot_detectors"
 
 
 @dataclass(frozen=True, slots=True)
 class SolverPlugin(PluginRecord):
     """``factory(**options) -> LpSolver``."""
 
+    factory: Callable[..., LpSolver]
     kind: ClassVar[str] = "solver"
+    hook: ClassVar[str] = "spinemocap_solvers"
+    attribute: ClassVar[str] = "solvers"
 
 
 @dataclass(frozen=True, slots=True)
 class MrfPlugin(PluginRecord):
     """``factory(**options) -> MrfVariant``."""
 
+    factory: Callable[..., MrfVariant]
     kind: ClassVar[str] = "mrf"
+    hook: ClassVar[str] = "spinemocap_mrf_variants"
+    attribute: ClassVar[str] = "mrf_variants"
 
 
 @dataclass(frozen=True, slots=True)
 class LayoutPlugin(PluginRecord):
     """``factory(rows: int | None = None) -> TapeLayout``."""
 
+    factory: Callable[..., TapeLayout]
     kind: ClassVar[str] = "layout"
+    hook: ClassVar[str] = "spinemocap_layouts"
+    attribute: ClassVar[str] = "layouts"
 
 
 @dataclass(frozen=True, slots=True)
@@ -63,7 +94,10 @@ class ExporterPlugin(PluginRecord):
     """``factory(**options) -> Exporter``; ``suffix`` is the usual output suffix ("" = folder)."""
 
     suffix: str = ""
+    factory: Callable[..., Exporter]
     kind: ClassVar[str] = "exporter"
+    hook: ClassVar[str] = "spinemocap_exporters"
+    attribute: ClassVar[str] = "exporters"
 
 
 @dataclass(frozen=True, slots=True)
@@ -71,7 +105,10 @@ class CalibrationReaderPlugin(PluginRecord):
     """``factory() -> CalibrationReader``; ``suffixes`` are the file suffixes it reads."""
 
     suffixes: tuple[str, ...] = ()
+    factory: Callable[..., CalibrationReader]
     kind: ClassVar[str] = "calibration_reader"
+    hook: ClassVar[str] = "spinemocap_calibration_readers"
+    attribute: ClassVar[str] = "calibration_readers"
 
 
 RECORD_TYPES: tuple[type[PluginRecord], ...] = (

@@ -16,6 +16,7 @@ from typing import Any, Generic, TypeVar
 from spinemocap.errors import PluginError
 from spinemocap.plugin.manager import LoadedPlugins, get_plugin_manager
 from spinemocap.plugin.records import (
+    RECORD_TYPES,
     CalibrationReaderPlugin,
     DotDetectorPlugin,
     ExporterPlugin,
@@ -28,15 +29,6 @@ from spinemocap.plugin.records import (
 
 R = TypeVar("R", bound=PluginRecord)
 
-_HOOK_OF_KIND: dict[str, str] = {
-    "tape_detector": "spinemocap_tape_detectors",
-    "dot_detector": "spinemocap_dot_detectors",
-    "solver": "spinemocap_solvers",
-    "mrf": "spinemocap_mrf_variants",
-    "layout": "spinemocap_layouts",
-    "exporter": "spinemocap_exporters",
-    "calibration_reader": "spinemocap_calibration_readers",
-}
 _EXTRA_OF_MODULE = {"torch": "torch", "torchvision": "torch", "opensim": "opensim",
                     "pyomo": "pyomo", "gurobipy": "gurobi", "dask": "dask", "distributed": "dask"}
 
@@ -83,6 +75,10 @@ class KindRegistry(Generic[R]):
     def names(self, *, available_only: bool = False) -> list[str]:
         return [n for n, e in self._entries.items() if e.available or not available_only]
 
+    def records(self) -> tuple[R, ...]:
+        """The available records, in registration order (built-ins first)."""
+        return tuple(e.record for e in self._entries.values() if e.available)
+
     def entry(self, name: str) -> Entry[R]:
         try:
             return self._entries[name]
@@ -102,38 +98,37 @@ class KindRegistry(Generic[R]):
 
 
 class Registry:
-    """Every plugin kind, from one fresh plugin manager. Build with :meth:`load`."""
+    """Every plugin kind, from one fresh plugin manager. Build it once with :meth:`load` where the
+    work starts (a CLI command, :func:`~spinemocap.tracking.run_track`, a worker) and pass it down.
+
+    One attribute per kind, named by the record type's ``attribute`` (:data:`RECORD_TYPES`).
+    """
+
+    tape_detectors: KindRegistry[TapeDetectorPlugin]
+    dot_detectors: KindRegistry[DotDetectorPlugin]
+    solvers: KindRegistry[SolverPlugin]
+    mrf_variants: KindRegistry[MrfPlugin]
+    layouts: KindRegistry[LayoutPlugin]
+    exporters: KindRegistry[ExporterPlugin]
+    calibration_readers: KindRegistry[CalibrationReaderPlugin]
 
     def __init__(self, loaded: LoadedPlugins) -> None:
         self.loaded = loaded
-        self.tape_detectors: KindRegistry[TapeDetectorPlugin] = self._collect("tape_detector", TapeDetectorPlugin)
-        self.dot_detectors: KindRegistry[DotDetectorPlugin] = self._collect("dot_detector", DotDetectorPlugin)
-        self.solvers: KindRegistry[SolverPlugin] = self._collect("solver", SolverPlugin)
-        self.mrf_variants: KindRegistry[MrfPlugin] = self._collect("mrf", MrfPlugin)
-        self.layouts: KindRegistry[LayoutPlugin] = self._collect("layout", LayoutPlugin)
-        self.exporters: KindRegistry[ExporterPlugin] = self._collect("exporter", ExporterPlugin)
-        self.calibration_readers: KindRegistry[CalibrationReaderPlugin] = self._collect(
-            "calibration_reader", CalibrationReaderPlugin
-        )
+        self._kinds: dict[str, KindRegistry[Any]] = {r.kind: self._collect(r) for r in RECORD_TYPES}
+        for record_type in RECORD_TYPES:
+            setattr(self, record_type.attribute, self._kinds[record_type.kind])
 
     @classmethod
     def load(cls, *, load_entry_points: bool = True) -> Registry:
         return cls(get_plugin_manager(load_entry_points=load_entry_points))
 
     def kinds(self) -> dict[str, KindRegistry[Any]]:
-        return {
-            "tape_detector": self.tape_detectors,
-            "dot_detector": self.dot_detectors,
-            "solver": self.solvers,
-            "mrf": self.mrf_variants,
-            "layout": self.layouts,
-            "exporter": self.exporters,
-            "calibration_reader": self.calibration_readers,
-        }
+        return dict(self._kinds)
 
-    def _collect(self, kind: str, record_type: type[R]) -> KindRegistry[R]:
+    def _collect(self, record_type: type[R]) -> KindRegistry[R]:
+        kind = record_type.kind
         pm = self.loaded.manager
-        hook = getattr(pm.hook, _HOOK_OF_KIND[kind])
+        hook = getattr(pm.hook, record_type.hook)
         entries: dict[str, Entry[R]] = {}
         for impl in hook.get_hookimpls():  # registration order: built-ins first
             source = self.loaded.sources.get(impl.plugin_name, impl.plugin_name)

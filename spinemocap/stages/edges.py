@@ -211,13 +211,14 @@ def select_edges(points: CandidatePoints, layout: TapeLayout, solver: LpSolver,
         "lp_fallback": False,
     })
 
-    def finish(edges: IntArray, selected: NDArray[np.bool_], reason: str | None = None) -> EdgeSelection:
+    def finish(edges: IntArray, selected: NDArray[np.bool_], reason: str | None = None,
+               status: LpStatus | None = None) -> EdgeSelection:
         if reason is not None:
             diag["reason"] = reason
         diag["n_selected_edges"] = int(selected.sum())
         diag["n_selected_points"] = len(np.unique(edges[selected].ravel()))
         diag["time_s"] = time.perf_counter() - start
-        return EdgeSelection(points, edges, selected, diag)
+        return EdgeSelection(points, edges, selected, diag, lp_status=status)
 
     exclusion = params.exclusion_mm if params.exclusion_mm is not None else band[0]
     edges, close = edge_cloud(points, band, exclusion_mm=exclusion)
@@ -247,10 +248,10 @@ def select_edges(points: CandidatePoints, layout: TapeLayout, solver: LpSolver,
     diag["lp_objective"] = result.objective
     diag["lp_gap"] = result.mip_gap
     if result.x is None:
-        return finish(edges, none, f"no solution: LP status {result.status.value}")
+        return finish(edges, none, f"no solution: LP status {result.status.value}", result.status)
     selected = result.x[: len(edges)] > 0.5
     diag["n_e_used"] = int(n_used if params.edge_count == "decreasing" else selected.sum())
-    return finish(edges, selected)
+    return finish(edges, selected, status=result.status)
 
 
 def _build(points: CandidatePoints, edges: IntArray, close: IntArray, n_e: int, bounds: tuple[int, int],

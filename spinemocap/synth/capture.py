@@ -218,7 +218,12 @@ def make_capture(
         raise UsageError(f"unknown image format {image_format!r}; choose one of: png, jpg")
     if video_codec not in ("mp4v", "MJPG"):
         raise UsageError(f"unknown video codec {video_codec!r}; choose one of: mp4v, MJPG")
-    tape_layout = layout if isinstance(layout, TapeLayout) else resolve_layout(layout, rows=rows)
+    if isinstance(layout, TapeLayout):
+        tape_layout = layout
+    else:
+        from spinemocap.plugin.registry import Registry
+
+        tape_layout = resolve_layout(layout, rows=rows, layouts=Registry.load().layouts)
     skin_rgb = parse_colour(skin_tone, kind="skin")
     tape_rgb = parse_colour(tape_colour, kind="tape")
     out = Path(out_dir)

@@ -11,7 +11,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from spinemocap.errors import PluginError
+from spinemocap.api import PluginError
 from spinemocap_detectors.classical import check_image
 from spinemocap_detectors.maskrcnn.model import ModelConfig, load_model, pick_device
 from spinemocap_detectors.maskrcnn.train import TrainOptions, predict_masks

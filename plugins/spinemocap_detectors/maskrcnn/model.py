@@ -28,8 +28,7 @@ from typing import Any, Literal
 import torch
 from torch import nn
 
-from spinemocap.errors import InputError, PluginError
-from spinemocap.io.atomic import atomic_path
+from spinemocap.api import InputError, PluginError, atomic_path
 
 FORMAT_NAME = "spinemocap-maskrcnn"
 FORMAT_VERSION = 1

@@ -31,8 +31,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from spinemocap.errors import InputError
-from spinemocap.io.atomic import atomic_path
+from spinemocap.api import InputError, atomic_path
 from spinemocap_detectors.maskrcnn.model import (
     ModelConfig,
     build_model,

@@ -15,14 +15,14 @@ from numpy.typing import NDArray
 from spinemocap.geometry.projector import Projector, focal_px
 from spinemocap.stages.fit.mrf2 import associate_blobs
 from spinemocap.stages.fit.problem import FitProblem
-from spinemocap.types import DotStatus, TapeFit
+from spinemocap.types import DotStatus, FitFailure, TapeFit
 
 FloatArray = NDArray[np.float64]
 
 
 def label_fit(problem: FitProblem, projector: Projector, positions_mm: FloatArray, normals: FloatArray,
               energies: dict[str, float], *, gate_fraction: float = 0.35,
-              max_view_angle_deg: float = 80.0) -> TapeFit:
+              max_view_angle_deg: float = 80.0, template_source: str = "") -> TapeFit:
     """Support, status and residuals of positions ``(D, 3)`` mm with normals ``(D, 3)`` → a TapeFit (m)."""
     px = projector.project(positions_mm)
     cos = projector.view_cosines(positions_mm, normals)
@@ -40,10 +40,11 @@ def label_fit(problem: FitProblem, projector: Projector, positions_mm: FloatArra
         residual = np.where(n_cams > 0, np.nansum(np.nan_to_num(dist), axis=0) / np.maximum(n_cams, 1), np.nan)
     status = np.where(n_cams >= 2, DotStatus.MEASURED,
                       np.where(n_cams == 1, DotStatus.INFERRED_ONE_VIEW, DotStatus.INFERRED_MODEL)).astype(np.int8)
-    return TapeFit(positions_mm / 1000.0, status, n_cams, residual, energies)
+    return TapeFit(positions_mm / 1000.0, status, n_cams, residual, energies, FitFailure.NONE, template_source)
 
 
-def missing_fit(n_dots: int, energies: dict[str, float]) -> TapeFit:
-    """A fit with every dot missing (nothing to fit, or a failed frame)."""
+def missing_fit(n_dots: int, failure: FitFailure, energies: dict[str, float] | None = None, *,
+                template_source: str = "") -> TapeFit:
+    """A fit with every dot missing, and why (nothing to fit, or a rejected fit)."""
     return TapeFit(np.full((n_dots, 3), np.nan), np.zeros(n_dots, np.int8), np.zeros(n_dots, np.int16),
-                   np.full(n_dots, np.nan), energies)
+                   np.full(n_dots, np.nan), energies or {}, failure, template_source)

@@ -4,10 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from spinemocap.errors import LayoutError
-from spinemocap.layout import TapeLayout
-from spinemocap.plugin.hookspecs import hookimpl
-from spinemocap.plugin.records import LayoutPlugin
+from spinemocap.api import LayoutError, LayoutPlugin, TapeLayout, hookimpl
 
 NAME = "kinesio-7.5cm-wide"
 PITCH_MM = 22.0

@@ -16,7 +16,7 @@ from spinemocap.errors import ConfigError
 T = TypeVar("T")
 
 
-def from_options(cls: type[T], options: dict[str, Any] | None, *, where: str = "mrf_options") -> T:
+def from_options(cls: type[T], options: dict[str, Any] | None, *, where: str = "options") -> T:
     """Build dataclass ``cls`` from a (nested) dict of options."""
     options = {} if options is None else dict(options)
     if not dataclasses.is_dataclass(cls):
