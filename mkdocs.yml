@@ -12,6 +12,7 @@ markdown_extensions:
   - admonition
 nav:
   - Overview: index.md
+  - Architecture: architecture.md
   - Data model: data_model.md
   - Command line: cli.md
   - Tape layouts: layouts.md
@@ -20,7 +21,6 @@ nav:
   - Edge selection: edge_selection.md
   - Model fitting: model_fitting.md
   - Tracking: tracking.md
-  - Model fitting: model_fitting.md
   - Synthetic captures: synth.md
   - Comparisons: comparisons.md
   - Export (C3D, TRC, OpenSim): export.md
