@@ -1,4 +1,4 @@
-"""Benchmark of candidates + edge cloud + binary program (DESIGN.md §2.3–2.5); prints tables.
+"""Benchmark of candidates + edge cloud + binary program (docs/edge_selection.md); prints tables.
 
 Sources of frames:
 

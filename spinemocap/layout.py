@@ -1,14 +1,14 @@
 """Tape layouts: dots in tape-plane millimetres, and the graph derived from them.
 
-A layout is data (DESIGN.md §3.3): dot labels and tape-plane coordinates in mm (``x`` across the
+A layout is data (docs/layouts.md): dot labels and tape-plane coordinates in mm (``x`` across the
 tape, negative = the subject's left seen from behind; ``y`` along the tape from the caudal end),
 the hole diameter and the tape width. Everything else is derived here:
 
 * **rows**: dots grouped by ``y`` (within ``ROW_TOLERANCE_MM``), numbered from 1 at the caudal end;
-* **MRF graph** (§2.6): *transverse* edges between neighbours within a row, *longitudinal* edges
+* **MRF graph** (docs/model_fitting.md): *transverse* edges between neighbours within a row, *longitudinal* edges
   from each dot to the nearest dot(s) of the adjacent rows, and *long* edges between dots of rows
   ``r`` and ``r + 2`` with the same ``x`` (they stop the template from folding);
-* **LP graph** (§2.5): every pair of dots whose tape-plane distance lies in the *base band*
+* **LP graph** (docs/edge_selection.md): every pair of dots whose tape-plane distance lies in the *base band*
   ``[shortest, longest]`` of the paper's edge set (transverse neighbours and all pairs of adjacent
   rows); the candidate *edge cloud* uses that band widened by ``stretch`` for skin stretch;
 * **n_e** (the LP's edge count) = the number of LP-graph edges, and each LP edge's neighbour count

@@ -1,4 +1,4 @@
-"""Per-frame and per-sequence orchestration (DESIGN.md §2): images → labelled 3D dots.
+"""Per-frame and per-sequence orchestration (docs/architecture.md#data-flow): images → labelled 3D dots.
 
 :class:`FramePipeline` holds the stage implementations chosen by a :class:`TrackConfig` and runs
 one frame; :func:`track_chunk` runs a contiguous chunk of frames with warm starts (temporal mode)

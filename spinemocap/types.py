@@ -1,4 +1,4 @@
-"""Frozen values passed between pipeline stages (DESIGN.md §2).
+"""Frozen values passed between pipeline stages (docs/architecture.md#data-flow).
 
 Axis order: cameras, frames, points, coordinates. Internally metres, one world frame.
 Stage-specific values live beside their stage (e.g. ``stages/candidates.py``); the values here
@@ -151,7 +151,7 @@ class FrameDetections:
 
 @dataclass(frozen=True, slots=True, eq=False)
 class CandidatePoints:
-    """3D candidate points from mutual triangulation and merging (DESIGN.md §2.3).
+    """3D candidate points from mutual triangulation and merging (docs/edge_selection.md#1-mutual-triangulation-and-merging).
 
     positions_m : (P, 3)
     blob_ids : (P, C) index of the supporting blob in each camera's :class:`Dots2D`, −1 if none
@@ -188,7 +188,7 @@ class CandidatePoints:
 
 @dataclass(frozen=True, slots=True, eq=False)
 class EdgeSelection:
-    """Candidate edges and the subset chosen by the binary LP (DESIGN.md §2.4–2.5).
+    """Candidate edges and the subset chosen by the binary LP (docs/edge_selection.md).
 
     points : the candidate points
     edges : (E, 2) candidate edges, indices into ``points``

@@ -1,4 +1,4 @@
-"""Mutual triangulation and merging (DESIGN.md §2.3) against simulated ground truth."""
+"""Mutual triangulation and merging (docs/edge_selection.md#1-mutual-triangulation-and-merging) against simulated ground truth."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Edge cloud and edge selection (DESIGN.md §2.4–2.5) against simulated ground truth."""
+"""Edge cloud and edge selection (docs/edge_selection.md) against simulated ground truth."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """Tape layouts: the built-in kinesio-5cm, the graph derived from the dots, and layout JSON files.
 
-Expected counts for ``kinesio-5cm`` with 9 rows (22 dots), derived by hand from DESIGN.md §3.3:
+Expected counts for ``kinesio-5cm`` with 9 rows (22 dots), derived by hand from docs/layouts.md#the-built-in-kinesio-5cm:
 
 * MRF graph: 13 transverse (5 two-hole rows × 1 + 4 three-hole rows × 2), 32 longitudinal
   (8 adjacent row pairs × 4: each 2-hole dot to the two nearest 3-hole dots at 23.24 mm),

@@ -1,4 +1,4 @@
-"""Comparisons that reproduce the paper's experiments (DESIGN.md §3.4).
+"""Comparisons that reproduce the paper's experiments (docs/comparisons.md).
 
 * :mod:`~spinemocap.compare.mesh_registration` — closest point on a triangle mesh (face +
   barycentric coordinates + offset), carried over frames with consistent vertex ids;

@@ -1,4 +1,4 @@
-"""Parsing the Anipose/aniposelib and Pose2Sim calibration TOML (DESIGN.md §3.2).
+"""Parsing the Anipose/aniposelib and Pose2Sim calibration TOML (docs/data_model.md#calibration-files).
 
 The project's own calibration format (:func:`spinemocap.io.calibration.rig_to_toml` writes it, track
 files embed it), so the core parses it; the ``anipose-toml`` reader plugin calls :func:`read_anipose_toml`.

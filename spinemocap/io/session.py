@@ -1,4 +1,4 @@
-"""Session folders (DESIGN.md §3.1): calibration plus one video or image folder per camera.
+"""Session folders (docs/data_model.md#session-folder): calibration plus one video or image folder per camera.
 
 ::
 

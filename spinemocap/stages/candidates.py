@@ -1,4 +1,4 @@
-"""Mutual triangulation and merging: 2D blobs of all cameras → 3D candidate points (DESIGN.md §2.3).
+"""Mutual triangulation and merging: 2D blobs of all cameras → 3D candidate points (docs/edge_selection.md#1-mutual-triangulation-and-merging).
 
 1. Undistort every blob once.
 2. For every camera pair ``(a, b)`` and every blob pair, the epipolar distance (pixels in camera

@@ -1,4 +1,4 @@
-"""Stage 1 (DESIGN.md §2.1–2.2): per camera image, the tape mask and the holes inside it.
+"""Stage 1 (docs/detection.md): per camera image, the tape mask and the holes inside it.
 
 Also the *centroid bias* of a hole: the dot detector measures the centroid of the hole's image,
 which is not the projection of the hole's centre when the view is oblique (perspective) and the

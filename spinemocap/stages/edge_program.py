@@ -1,4 +1,4 @@
-"""The edge-selection program as solver-agnostic data (DESIGN.md §2.5; docs/edge_selection.md).
+"""The edge-selection program as solver-agnostic data (docs/edge_selection.md#3-the-binary-program).
 
 Columns: ``x_e ∈ {0, 1}`` per candidate edge, ``y_p ∈ {0, 1}`` per point that ends some candidate
 edge, and ``d_p ∈ [0, D]`` (continuous, integral at every integral ``x``), the selected degree of

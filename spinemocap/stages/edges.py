@@ -1,4 +1,4 @@
-"""Edge cloud and edge selection by a binary linear program (DESIGN.md §2.4–2.5).
+"""Edge cloud and edge selection by a binary linear program (docs/edge_selection.md).
 
 The exact program is in :mod:`spinemocap.stages.edge_program` and ``docs/edge_selection.md``. Two
 ways to settle the edge count are offered:

@@ -1,4 +1,4 @@
-"""The temporal layer: gap filling over short gaps (DESIGN.md §2.8).
+"""The temporal layer: gap filling over short gaps (docs/tracking.md#temporal-mode-and-per-frame-mode).
 
 Warm starts happen in :mod:`spinemocap.pipeline`; zero-lag filtering is
 :func:`spinemocap.filtering.butterworth_zero_lag`, applied at export time or as a track option.

@@ -1,4 +1,4 @@
-"""Synthetic captures with ground truth (DESIGN.md §5).
+"""Synthetic captures with ground truth (docs/synth.md).
 
 :func:`make_capture` renders a deforming torso with the perforated tape, falling-ball occluders
 and a calibrated arc rig into a session folder (``calibration.toml``, ``images/<cam>/`` or

@@ -175,7 +175,7 @@ def make_capture(
     overwrite: bool = False,
     progress: ProgressFn | None = None,
 ) -> CaptureInfo:
-    """Render a synthetic capture into ``out_dir`` as a session folder (DESIGN.md §3.1) plus ground truth.
+    """Render a synthetic capture into ``out_dir`` as a session folder (docs/data_model.md#session-folder) plus ground truth.
 
     Parameters
     ----------

@@ -4,7 +4,7 @@ For unit tests and stage benchmarks that need ground-truth correspondences quick
 captures with images live in :mod:`spinemocap.synth`.
 
 World frame: metres, +Z up; the back's outward normal points towards −Y, where the cameras stand
-on an arc (DESIGN.md §3.2: the back faces the cameras). Row 1 is lowest; L (x < 0) is the subject's
+on an arc (docs/data_model.md#conventions: the back faces the cameras). Row 1 is lowest; L (x < 0) is the subject's
 left, ``n × up`` with ``n`` the outward normal: (0,−1,0) × (0,0,1) = (−1,0,0).
 """
 

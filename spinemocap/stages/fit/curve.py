@@ -1,4 +1,4 @@
-"""The tape's centre curve and its frame field, from 3D points (template initialisation, §2.6).
+"""The tape's centre curve and its frame field, from 3D points (docs/model_fitting.md#template-initialisation).
 
 A polynomial curve (cubic when the points span enough of the tape) is fitted to the points as a
 graph over their principal axis, oriented so that its arc length ``s`` grows along the up axis

@@ -1,4 +1,4 @@
-"""MRF2's image unary ``I_c``: inverted image inside the tape mask, distance transform outside (§2.7).
+"""MRF2's image unary ``I_c``: inverted image inside the tape mask, distance transform outside (docs/model_fitting.md#mrf2-image-refinement).
 
 Built once per frame in a region of interest around the projected template in every camera:
 

@@ -1,4 +1,4 @@
-"""MRF1: template alignment in 3D (DESIGN.md §2.6), by particle BP (reference) or continuously.
+"""MRF1: template alignment in 3D (docs/model_fitting.md#mrf1-template-alignment), by particle BP (reference) or continuously.
 
 Nodes are the layout's dots with state ``(x, y, z, d)`` (mm, and the local stretch factor ``d``),
 edges all MRF edges (transverse, longitudinal and the long edges over two rows, which stop the

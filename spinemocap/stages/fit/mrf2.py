@@ -1,4 +1,4 @@
-"""MRF2: refinement of every dot against all images (DESIGN.md §2.7).
+"""MRF2: refinement of every dot against all images (docs/model_fitting.md#mrf2-image-refinement).
 
 Nodes are the dots' 3D positions (mm), edges only the solid ones (transverse and longitudinal).
 With ``Φ_c`` the projection into camera ``c``, ``V_cs`` whether dot ``s`` faces camera ``c`` (within

@@ -1,4 +1,4 @@
-"""The tape-model fitting problem (DESIGN.md §2.6–2.7) and the energy terms every MRF variant shares.
+"""The tape-model fitting problem (docs/model_fitting.md) and the energy terms every MRF variant shares.
 
 Everything inside the fitting modules works in **millimetres** in the world frame (positions are
 converted once from metres); energies are in mm² (geometric terms) and px² (reprojection terms).
@@ -8,7 +8,7 @@ written for arbitrary broadcast shapes, so particle belief propagation evaluates
 edge and particle pair at once and the continuous optimisers evaluate them per edge; both therefore
 minimise literally the same functions.
 
-MRF1 pairwise energy of an edge ``(s, t)`` with ``p = x_s − x_t`` (DESIGN.md §2.6)::
+MRF1 pairwise energy of an edge ``(s, t)`` with ``p = x_s − x_t`` (docs/model_fitting.md#mrf1-template-alignment)::
 
     ψ_st = Θ1 (‖p‖ − d_st)² + Θ2 ⟨p, n_st⟩² + Θ3 β(‖p‖) + Θ4 (‖p‖ − L*_st)²
 

@@ -1,4 +1,4 @@
-"""Template initialisation: the whole layout laid along the feasible points, rows labelled (§2.6).
+"""Template initialisation: the whole layout laid along the feasible points, rows labelled (docs/model_fitting.md#template-initialisation).
 
 Correspondence is decided here, before any continuous optimisation, with every cue a frame offers:
 
