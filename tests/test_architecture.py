@@ -121,3 +121,23 @@ def test_every_public_name_resolves() -> None:
     assert not missing
     with pytest.raises(AttributeError, match="no attribute"):
         api.not_a_name  # noqa: B018
+
+
+@pytest.mark.render
+def test_the_python_recipe_of_the_docs_runs(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    """docs/architecture.md's "Track and export from Python", run as written on a rendered capture."""
+    from spinemocap.synth import make_capture
+
+    page = (ROOT / "docs" / "architecture.md").read_text(encoding="utf-8")
+    section = page.split("## Track and export from Python", 1)[1]
+    code = section.split("```python", 1)[1].split("```", 1)[0]
+    make_capture(tmp_path / "SESSION", n_frames=3, seed=4)
+    monkeypatch.chdir(tmp_path)
+    exec(compile(code, "docs/architecture.md", "exec"), {})
+    printed = capsys.readouterr().out
+    assert "3 frames, 0 failed" in printed
+    mean_mm = float(printed.split("mean ", 1)[1].split(" mm", 1)[0])
+    assert mean_mm < 1.0  # the small clean capture tracks to ~0.1 mm
+    assert (tmp_path / "session.track.npz").is_file()
+    assert (tmp_path / "out.c3d").stat().st_size > 0 and (tmp_path / "out.trc").stat().st_size > 0

@@ -53,21 +53,3 @@ def fill_holes(binary: U8, *, max_area_px: float = np.inf) -> U8:
     """``binary`` with its enclosed holes of area ≤ ``max_area_px`` filled."""
     holes, _ = enclosed_holes(binary, max_area_px=max_area_px)
     return binary | holes
-
-
-def holes_per_component(binary: U8, labels: NDArray[np.int32], n_labels: int, *, min_area_px: float,
-                        max_area_px: float) -> NDArray[np.int64]:
-    """Count, per component of ``labels`` (of the filled mask), the holes of ``binary`` in a size range.
-
-    ``labels`` must label a mask in which the holes of ``binary`` are filled, so every hole pixel
-    carries the label of the component that encloses it.
-    """
-    holes, _ = enclosed_holes(binary, max_area_px=max_area_px)
-    n_holes, hole_labels, stats, _ = cv2.connectedComponentsWithStats(holes, connectivity=4)
-    if n_holes <= 1:
-        return np.zeros(n_labels, dtype=np.int64)
-    big = stats[:, cv2.CC_STAT_AREA] >= min_area_px
-    big[0] = False
-    pick = big[hole_labels]
-    pairs = np.unique(hole_labels[pick].astype(np.int64) * n_labels + labels[pick])
-    return np.bincount(pairs % n_labels, minlength=n_labels)

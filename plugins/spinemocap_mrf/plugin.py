@@ -2,16 +2,16 @@
 
 from __future__ import annotations
 
-from spinemocap.api import MrfPlugin, hookimpl
+from spinemocap.api import MrfPlugin, MrfVariant, hookimpl
 
 
-def _make_pbp(**options: object) -> object:
+def _make_pbp(**options: object) -> MrfVariant:
     from spinemocap_mrf.variants import make_pbp
 
     return make_pbp(**options)
 
 
-def _make_fast(**options: object) -> object:
+def _make_fast(**options: object) -> MrfVariant:
     from spinemocap_mrf.variants import make_fast
 
     return make_fast(**options)

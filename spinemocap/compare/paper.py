@@ -130,7 +130,8 @@ def _train_colour_model(work: Path, preset: str, seed: int) -> Path:
     if not (train / "calibration.toml").exists():
         make_capture(train, preset=preset, n_frames=4, seed=seed + 1000, overwrite=True)
     weights = work / "tape-colour.npz"
-    Registry.load().tape_detectors.get("classical").factory().train([train], weights)
+    detector: Any = Registry.load().tape_detectors.get("classical").factory()
+    detector.train([train], weights)
     return weights
 
 

@@ -1,5 +1,7 @@
 """All cameras at once: projection of millimetre points with OpenCV distortion, and its Jacobian.
 
+The distortion polynomial is :mod:`spinemocap.geometry.distortion`'s, evaluated on stacked arrays.
+
 The fitting modules project the same few dozen points into every camera many times per frame;
 this stacks the rig's parameters so one call covers all cameras (no loop over cameras).
 """
@@ -11,7 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from spinemocap.geometry import Rig
+from spinemocap.geometry.camera import Rig
+from spinemocap.geometry.distortion import distort_xy, distortion_jacobian
 
 FloatArray = NDArray[np.float64]
 
@@ -66,10 +69,7 @@ class Projector:
         x, y = cam[..., 0] / zs, cam[..., 1] / zs
         k = self.distortion
         k1, k2, p1, p2, k3 = (self._expand(k[:, i], extra) for i in range(5))
-        r2 = x * x + y * y
-        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
-        yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+        xd, yd, _, _ = distort_xy(x, y, k1, k2, p1, p2, k3)
         m = self.matrix
         u = self._expand(m[:, 0, 0], extra) * xd + self._expand(m[:, 0, 1], extra) * yd + self._expand(m[:, 0, 2], extra)
         v = self._expand(m[:, 1, 1], extra) * yd + self._expand(m[:, 1, 2], extra)
@@ -86,14 +86,8 @@ class Projector:
         x, y = cam[..., 0] / zs, cam[..., 1] / zs
         k = self.distortion[:, None, :]
         k1, k2, p1, p2, k3 = (k[..., i] for i in range(5))
-        r2 = x * x + y * y
-        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        dradial = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
-        xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
-        yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
-        dxd_dx = radial + 2.0 * x * x * dradial + 2.0 * p1 * y + 6.0 * p2 * x
-        dxd_dy = 2.0 * x * y * dradial + 2.0 * p1 * x + 2.0 * p2 * y
-        dyd_dy = radial + 2.0 * y * y * dradial + 6.0 * p1 * y + 2.0 * p2 * x
+        xd, yd, r2, radial = distort_xy(x, y, k1, k2, p1, p2, k3)
+        dxd_dx, dxd_dy, dyd_dy = distortion_jacobian(x, y, k1, k2, p1, p2, k3, r2, radial)
         dyd_dx = dxd_dy
         m = self.matrix
         fx, skew, cx = m[:, 0, 0, None], m[:, 0, 1, None], m[:, 0, 2, None]

@@ -71,8 +71,8 @@ def read_calibration(path: str | Path, *, readers: Sequence[CalibrationReaderPlu
         elif reader == TOML_READER and not readers:
             chosen = None
         else:
-            known = ", ".join(sorted(by_name) or [TOML_READER])
-            raise PluginError(f"unknown calibration reader {reader!r}; choose one of: {known}")
+            names = ", ".join(sorted(by_name) or [TOML_READER])
+            raise PluginError(f"unknown calibration reader {reader!r}; choose one of: {names}")
     name = TOML_READER if chosen is None else chosen.name
     rig = (read_anipose_toml(path, translation_unit=translation_unit) if chosen is None
            else chosen.factory().read(path, translation_unit=translation_unit))

@@ -197,8 +197,3 @@ def read_detections(path: str | Path) -> Detections:
         arrays["mask_png"] = png.astype(np.uint8, copy=False)
         arrays["mask_offsets"] = offsets
     return Detections(meta=meta, **arrays)
-
-
-def meta_schema() -> dict[str, Any]:
-    """JSON Schema of :class:`DetectionsMeta`."""
-    return DetectionsMeta.model_json_schema()

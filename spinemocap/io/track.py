@@ -22,7 +22,6 @@ Read it back with :func:`read_track`.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -163,11 +162,3 @@ def read_track(path: str | Path) -> Track:
     if len(meta.frames) != t:
         raise TrackFileError(f"meta lists {len(meta.frames)} frames, arrays have {t}", path=path)
     return Track(meta=meta, **arrays)
-
-
-def meta_schema() -> dict[str, Any]:
-    return TrackMeta.model_json_schema()
-
-
-def dumps_meta(meta: TrackMeta) -> str:
-    return json.dumps(meta.model_dump(), indent=2)

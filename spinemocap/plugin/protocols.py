@@ -11,7 +11,8 @@ from numpy.typing import NDArray
 if TYPE_CHECKING:
     from spinemocap.geometry import Rig
     from spinemocap.optim.lp import BinaryProgram, LpResult
-    from spinemocap.types import Dots2D, Trajectories
+    from spinemocap.stages.fit.problem import FitProblem
+    from spinemocap.types import Dots2D, TapeFit, Trajectories
 
 
 @runtime_checkable
@@ -37,8 +38,9 @@ class LpSolver(Protocol):
 
 @runtime_checkable
 class MrfVariant(Protocol):
-    def fit(self, problem: Any, *, previous: Any = None) -> Any:
-        """Fit the tape model to one frame's problem, optionally warm-started from ``previous``."""
+    def fit(self, problem: FitProblem, *, previous: TapeFit | None = None) -> TapeFit:
+        """Fit the tape model to one frame's problem, optionally warm-started from ``previous``
+        (the previous frame's fit in temporal mode); a rejected fit says why in ``failure``."""
         ...
 
 

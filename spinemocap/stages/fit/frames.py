@@ -56,14 +56,3 @@ def local_frames(positions_mm: FloatArray, layout: TapeLayout,
     cross = _unit(cross - np.sum(cross * tangent, axis=1, keepdims=True) * tangent)
     normal = np.cross(cross, tangent)  # outward for a consistent labelling (checked in fit_checks)
     return tangent[rows], cross[rows], normal[rows]
-
-
-def local_stretch(positions_mm: FloatArray, layout: TapeLayout) -> FloatArray:
-    """Per dot the mean ratio of its solid edges' lengths to the layout's, (D,)."""
-    e = layout.edges
-    solid = layout.edge_kinds != 2
-    e = e[solid]
-    ratio = np.linalg.norm(positions_mm[e[:, 0]] - positions_mm[e[:, 1]], axis=1) / layout.edge_lengths_mm[solid]
-    total = np.bincount(e.ravel(), weights=np.repeat(ratio, 2), minlength=layout.n_dots)
-    count = np.bincount(e.ravel(), minlength=layout.n_dots)
-    return np.where(count > 0, total / np.maximum(count, 1), 1.0)
