@@ -76,7 +76,7 @@ class EdgeProgram:
         return BinaryProgram(cost, p.matrix, row_lower, row_upper, p.col_lower, p.col_upper, p.integrality)
 
 
-def build_edge_program(edges: IntArray, blob_ids: NDArray[np.int32], n_views: IntArray,
+def build_edge_program(edges: IntArray, blob_ids: NDArray[np.int32], n_views: NDArray[np.floating] | IntArray,
                        close_pairs: IntArray, *,
                        neighbour_bounds: tuple[int, int], degree_bound: int, n_e: int,
                        edge_reward: float, cost_weight: float, support_weight: float,
@@ -87,7 +87,8 @@ def build_edge_program(edges: IntArray, blob_ids: NDArray[np.int32], n_views: In
     ----------
     edges : (E, 2) ndarray of point indices, no edge whose endpoints share a blob
     blob_ids : (P, C) ndarray, blob per camera of every point (−1 none)
-    n_views : (P,) ndarray, supporting cameras per point
+    n_views : (P,) ndarray, supporting cameras per point (counted against what the frame offers:
+        :func:`spinemocap.stages.edges.support_views`)
     close_pairs : (K, 2) ndarray, point pairs too close to be two dots (at most one is selected)
     neighbour_bounds : (lo, hi), selected neighbours required of every selected edge
     degree_bound : most selected edges at one point

@@ -75,6 +75,12 @@ class EdgeParams:
         Cost of every selected point (default 5). With the defaults a point seen by two cameras
         is worth 0.5·4 − 5 = −3, so it is selected only with at least four edges (each worth
         ``edge_reward``); three views: −0.5, one edge; four views: +3.
+    full_support_views : int
+        Views that make full support (default 4). A frame in which fewer cameras support any
+        candidate (a 2- or 3-camera rig, or most cameras occluded) cannot offer more: its views are
+        counted relative to that number, ``v · full_support_views / min(C_seen, full_support_views)``,
+        so a point seen by every camera that sees anything is worth as much as a 4-view point of
+        a larger rig (without it a 2-camera rig's empty selection is optimal).
     time_limit_s : float
         Time limit per solve (default 0.5 s); a timeout is reported as ``time_limit``.
     mip_gap : float
@@ -101,6 +107,7 @@ class EdgeParams:
     support_weight: float = 0.5
     support_exponent: float = 2.0
     point_cost: float = 5.0
+    full_support_views: int = 4
     time_limit_s: float = 0.5
     mip_gap: float = 1e-3
     max_edges: int = 20_000
@@ -125,6 +132,8 @@ class EdgeParams:
         for name in ("edge_reward", "cost_weight", "support_weight", "point_cost"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"EdgeParams.{name} must be ≥ 0")
+        if self.full_support_views < 1:
+            raise ValueError("EdgeParams.full_support_views must be ≥ 1")
 
     def resolved(self, layout: TapeLayout) -> tuple[tuple[float, float], int, tuple[int, int], int]:
         """``(band_mm, n_e, neighbour_bounds, degree_bound)`` for ``layout``."""
@@ -254,19 +263,29 @@ def select_edges(points: CandidatePoints, layout: TapeLayout, solver: LpSolver,
     return finish(edges, selected, status=result.status)
 
 
+def support_views(points: CandidatePoints, full_support_views: int) -> NDArray[np.float64]:
+    """Views per point counted against what the frame offers (see ``EdgeParams.full_support_views``), (P,)."""
+    n_views = points.n_views.astype(float)
+    cameras_seen = int(np.count_nonzero(np.any(points.blob_ids >= 0, axis=0)))
+    reference = min(cameras_seen, full_support_views)
+    if 0 < reference < full_support_views:
+        return n_views * (full_support_views / reference)
+    return n_views
+
+
 def _build(points: CandidatePoints, edges: IntArray, close: IntArray, n_e: int, bounds: tuple[int, int],
            degree: int, params: EdgeParams) -> EdgeProgram:
     edge_reward, cost_weight, support_weight = params.edge_reward, params.cost_weight, params.support_weight
     point_cost = params.point_cost
+    n_views = support_views(points, params.full_support_views)
     if params.objective == "lexicographic":
         # Scale the tie-breakers so that all of them together are worth less than one edge.
-        n_views = points.n_views
         max_support = float(np.sum(n_views.astype(float) ** params.support_exponent))
         total = cost_weight * len(edges) + support_weight * max_support + point_cost * len(points)
         if total > 0:
             scale = 0.5 * params.edge_reward / total
             cost_weight, support_weight, point_cost = cost_weight * scale, support_weight * scale, point_cost * scale
-    return build_edge_program(edges, points.blob_ids, points.n_views, close, neighbour_bounds=bounds,
+    return build_edge_program(edges, points.blob_ids, n_views, close, neighbour_bounds=bounds,
                               degree_bound=degree, n_e=n_e,
                               edge_reward=edge_reward, cost_weight=cost_weight,
                               support_weight=support_weight, support_exponent=params.support_exponent,
