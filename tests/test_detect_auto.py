@@ -9,6 +9,7 @@ nothing (completeness 0) on a moderately occluded session.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import cv2
@@ -23,7 +24,7 @@ from spinemocap.config import resolve_config
 from spinemocap.evaluation.detections import mask_iou
 from spinemocap.io.ground_truth import load_ground_truth
 from spinemocap.io.session import open_session
-from spinemocap.synth import make_capture
+from spinemocap.synth import CaptureInfo
 from spinemocap.tracking import run_track
 
 TAPE = ClassicalTapeDetector()
@@ -74,10 +75,8 @@ def test_drawn_tape_among_balls_is_found_per_image() -> None:
 
 
 @pytest.fixture(scope="module")
-def occluded(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    root = tmp_path_factory.mktemp("auto") / "moderate"
-    make_capture(root, preset="small", n_frames=3, occluders="moderate", seed=11)
-    return root
+def occluded(render_capture: Callable[..., CaptureInfo]) -> Path:
+    return render_capture(preset="small", n_frames=3, occluders="moderate", seed=11).session_dir
 
 
 def _mean_iou(session: Path, tape: ClassicalTapeDetector) -> float:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -16,16 +17,14 @@ from spinemocap.io.detections import read_detections
 from spinemocap.io.ground_truth import load_ground_truth
 from spinemocap.io.session import open_session
 from spinemocap.stages.detect import detect_frame
-from spinemocap.synth import make_capture
+from spinemocap.synth import CaptureInfo, make_capture
 
 pytestmark = pytest.mark.render
 
 
 @pytest.fixture(scope="module")
-def capture(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    root = tmp_path_factory.mktemp("detect") / "session"
-    make_capture(root, preset="small", n_frames=2, seed=21, tape_colour="black", skin_tone="medium")
-    return root
+def capture(render_capture: Callable[..., CaptureInfo]) -> Path:
+    return render_capture(preset="small", n_frames=2, seed=21, tape_colour="black", skin_tone="medium").session_dir
 
 
 def _evaluate(session: Path, tape: ClassicalTapeDetector):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +14,7 @@ from spinemocap.geometry import tangent_basis
 from spinemocap.io.calibration import read_calibration
 from spinemocap.io.ground_truth import GroundTruth, load_ground_truth
 from spinemocap.io.session import open_session
-from spinemocap.synth import make_capture
+from spinemocap.synth import CaptureInfo
 
 pytestmark = pytest.mark.render
 
@@ -21,10 +22,8 @@ HOLE_RADIUS_M = 0.005  # kinesio-5cm: 10 mm holes
 
 
 @pytest.fixture(scope="module")
-def occluded(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    root = tmp_path_factory.mktemp("dots") / "session"
-    make_capture(root, preset="small", n_frames=2, occluders="heavy", motion_blur=True, seed=21)
-    return root
+def occluded(render_capture: Callable[..., CaptureInfo]) -> Path:
+    return render_capture(preset="small", n_frames=2, occluders="heavy", motion_blur=True, seed=21).session_dir
 
 
 def _partly_hidden(truth: GroundTruth, rig, frame: int, camera: int) -> np.ndarray:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -17,19 +18,16 @@ from spinemocap.plugin.registry import Registry
 from spinemocap.stages.candidates import triangulate_candidates
 from spinemocap.stages.detect import detect_frame
 from spinemocap.stages.edges import select_edges
+from spinemocap.synth import CaptureInfo
 
 pytestmark = pytest.mark.render
 
 
 @pytest.fixture(scope="module", params=[9, 25], ids=["22-dots", "62-dots"])
-def capture(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from spinemocap.synth import make_capture
-
+def capture(request: pytest.FixtureRequest, render_capture: Callable[..., CaptureInfo]) -> Path:
     rows = request.param
-    root = tmp_path_factory.mktemp("edges") / f"rows{rows}"
-    make_capture(root, preset="small", n_frames=2, occluders="none", motion="hip-circles", seed=1,
-                 rows=None if rows == 9 else rows, tape_start_m=0.17 if rows == 9 else 0.05)
-    return root
+    return render_capture(preset="small", n_frames=2, occluders="none", motion="hip-circles", seed=1,
+                          rows=None if rows == 9 else rows, tape_start_m=0.17 if rows == 9 else 0.05).session_dir
 
 
 def test_detected_blobs_give_the_tape(capture: Path) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import cv2
@@ -20,8 +21,8 @@ SCHEMA = Path(__file__).resolve().parents[1] / "schemas" / "ground_truth.schema.
 
 
 @pytest.fixture(scope="module")
-def capture(tmp_path_factory: pytest.TempPathFactory) -> CaptureInfo:
-    return make_capture(tmp_path_factory.mktemp("synth") / "session", preset="small", n_frames=3, seed=3)
+def capture(render_capture: Callable[..., CaptureInfo]) -> CaptureInfo:
+    return render_capture(preset="small", n_frames=3, seed=3)
 
 
 def test_session_folder_opens_and_has_ground_truth(capture: CaptureInfo) -> None:
@@ -64,8 +65,9 @@ def test_bright_at_visible_centres_and_mask_agrees(capture: CaptureInfo) -> None
         assert np.all(image[px[:, 1], px[:, 0]] > tape_red + 100)
 
 
-def test_same_seed_same_pixels_and_stable_vertex_ids(tmp_path: Path, capture: CaptureInfo) -> None:
-    again = make_capture(tmp_path / "again", preset="small", n_frames=2, seed=3)
+def test_same_seed_same_pixels_and_stable_vertex_ids(capture: CaptureInfo, capture_small_seed3: CaptureInfo) -> None:
+    again = capture_small_seed3  # rendered separately: the same seed, 6 frames instead of 3
+    assert again.session_dir != capture.session_dir
     for name in capture.camera_names:
         a = cv2.imread(str(capture.session_dir / "images" / name / "000001.png"))
         b = cv2.imread(str(again.session_dir / "images" / name / "000001.png"))

@@ -13,7 +13,7 @@ from spinemocap.cli.evaluate_cmd import evaluate_track
 from spinemocap.cli.main import run
 from spinemocap.config import FrameRange, resolve_config
 from spinemocap.io.track import read_track
-from spinemocap.synth import make_capture
+from spinemocap.synth import CaptureInfo
 from spinemocap.tracking import Progress, run_track
 from spinemocap.types import DotStatus
 
@@ -21,10 +21,10 @@ N_FRAMES = 6
 
 
 @pytest.fixture(scope="module")
-def capture(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    root = tmp_path_factory.mktemp("capture") / "session"
-    make_capture(root, preset="small", n_frames=N_FRAMES, seed=3)
-    return root
+def capture(capture_small_seed3: CaptureInfo) -> Path:
+    """Shared (tests/conftest.py): read-only; tests that change it copy it."""
+    assert capture_small_seed3.n_frames == N_FRAMES
+    return capture_small_seed3.session_dir
 
 
 def config(**values: object):
