@@ -56,6 +56,7 @@ def test_lattice_evidence_counts_the_perforations_of_a_drawn_tape() -> None:
     assert evidence.surround < 0.2  # the holes show the skin around the tape
 
 
+@pytest.mark.slow
 def test_skin_coloured_balls_alone_are_not_tape() -> None:
     for seed in range(3):
         image = _balls(seed=seed)
@@ -91,6 +92,7 @@ def _mean_iou(session: Path, tape: ClassicalTapeDetector) -> float:
 
 
 @pytest.mark.render
+@pytest.mark.slow
 def test_moderate_occlusion_per_image_and_learned(occluded: Path) -> None:
     cv2.setNumThreads(1)
     assert _mean_iou(occluded, TAPE) > 0.85  # was 0.01: skin picked
@@ -102,6 +104,7 @@ def test_moderate_occlusion_per_image_and_learned(occluded: Path) -> None:
 
 
 @pytest.mark.render
+@pytest.mark.slow
 def test_track_learns_the_colour_of_an_occluded_session(occluded: Path, tmp_path: Path) -> None:
     config = resolve_config({"mrf": "fast"})  # default: learn the tape colour from the session itself
     track = run_track(occluded, tmp_path / "moderate.track.npz", config, restart=True)

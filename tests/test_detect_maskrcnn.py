@@ -77,6 +77,7 @@ def test_coco_file_names_stay_inside_the_dataset(tmp_path: Path) -> None:
         load_samples([path], image_size=128)
 
 
+@pytest.mark.slow
 def test_train_tiny_model_from_scratch_resume_and_detect(tmp_path: Path) -> None:
     from typer.testing import CliRunner
 

@@ -38,6 +38,7 @@ def _evaluate(session: Path, tape: ClassicalTapeDetector):
     return evaluate_frames(frames, truth.projected_px, truth.visible, candidates=candidates, truth_masks=masks)
 
 
+@pytest.mark.slow
 def test_rendered_holes_found_at_their_projected_centres(capture: Path) -> None:
     report = _evaluate(capture, ClassicalTapeDetector())
     assert report.n_visible > 100

@@ -33,6 +33,7 @@ def config(**values: object):
     return resolve_config(base)
 
 
+@pytest.mark.slow
 def test_tracks_the_capture_accurately(capture: Path, tmp_path: Path) -> None:
     track = run_track(capture, tmp_path / "t.npz", config())
     assert len(track.frames) == N_FRAMES
@@ -53,6 +54,7 @@ def test_per_frame_mode_single_frame(capture: Path, tmp_path: Path) -> None:
     assert np.all(track.status != DotStatus.MISSING)
 
 
+@pytest.mark.slow
 def test_failed_frames_are_recorded_and_the_run_goes_on(capture: Path, tmp_path: Path) -> None:
     session = tmp_path / "session"
     shutil.copytree(capture, session)
@@ -68,6 +70,7 @@ def test_failed_frames_are_recorded_and_the_run_goes_on(capture: Path, tmp_path:
     assert np.all(track.status[[0, 1, 3, 5]] != DotStatus.MISSING)
 
 
+@pytest.mark.slow
 def test_resume_after_interruption_gives_the_same_track(capture: Path, tmp_path: Path) -> None:
     reference = run_track(capture, tmp_path / "ref.npz", config())
     out = tmp_path / "t.npz"
@@ -116,6 +119,7 @@ def test_cli_track_and_bad_sessions(capture: Path, tmp_path: Path, capsys: pytes
     assert "different frame counts" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_inspect_writes_overlays_plots_and_report(capture: Path, tmp_path: Path) -> None:
     track_path = tmp_path / "t.npz"
     run_track(capture, track_path, config(frames=FrameRange(start=0, stop=2).model_dump()))
