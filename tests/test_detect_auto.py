@@ -9,6 +9,7 @@ nothing (completeness 0) on a moderately occluded session.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import cv2
@@ -23,7 +24,7 @@ from spinemocap.evaluation.detections import mask_iou
 from spinemocap.evaluation.tracks import evaluate_track
 from spinemocap.io.ground_truth import load_ground_truth
 from spinemocap.io.session import open_session
-from spinemocap.synth import make_capture
+from spinemocap.synth import CaptureInfo
 from spinemocap.tracking import run_track
 
 TAPE = ClassicalTapeDetector()
@@ -55,6 +56,7 @@ def test_lattice_evidence_counts_the_perforations_of_a_drawn_tape() -> None:
     assert evidence.surround < 0.2  # the holes show the skin around the tape
 
 
+@pytest.mark.slow
 def test_skin_coloured_balls_alone_are_not_tape() -> None:
     for seed in range(3):
         image = _balls(seed=seed)
@@ -74,10 +76,8 @@ def test_drawn_tape_among_balls_is_found_per_image() -> None:
 
 
 @pytest.fixture(scope="module")
-def occluded(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    root = tmp_path_factory.mktemp("auto") / "moderate"
-    make_capture(root, preset="small", n_frames=3, occluders="moderate", seed=11)
-    return root
+def occluded(render_capture: Callable[..., CaptureInfo]) -> Path:
+    return render_capture(preset="small", n_frames=3, occluders="moderate", seed=11).session_dir
 
 
 def _mean_iou(session: Path, tape: ClassicalTapeDetector) -> float:
@@ -92,6 +92,7 @@ def _mean_iou(session: Path, tape: ClassicalTapeDetector) -> float:
 
 
 @pytest.mark.render
+@pytest.mark.slow
 def test_moderate_occlusion_per_image_and_learned(occluded: Path) -> None:
     cv2.setNumThreads(1)
     assert _mean_iou(occluded, TAPE) > 0.85  # was 0.01: skin picked
@@ -103,6 +104,7 @@ def test_moderate_occlusion_per_image_and_learned(occluded: Path) -> None:
 
 
 @pytest.mark.render
+@pytest.mark.slow
 def test_track_learns_the_colour_of_an_occluded_session(occluded: Path, tmp_path: Path) -> None:
     config = resolve_config({"mrf": "fast"})  # default: learn the tape colour from the session itself
     track = run_track(occluded, tmp_path / "moderate.track.npz", config, restart=True)
