@@ -7,16 +7,14 @@ from pathlib import Path
 import pytest
 
 from spinemocap.api import evaluate, track
-from spinemocap.synth import make_capture
+from spinemocap.synth import CaptureInfo
 
 pytestmark = pytest.mark.render
 
 
 @pytest.fixture(scope="module")
-def capture(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    session = tmp_path_factory.mktemp("two-cameras") / "session"
-    make_capture(session, n_frames=4, occluders="none", seed=3)
-    return session
+def capture(capture_small_seed3: CaptureInfo) -> Path:
+    return capture_small_seed3.session_dir
 
 
 def test_two_cameras_that_see_every_dot_track_every_frame(capture: Path, tmp_path: Path) -> None:
@@ -24,7 +22,7 @@ def test_two_cameras_that_see_every_dot_track_every_frame(capture: Path, tmp_pat
     assert len(result.failed_frames) == 0
     report = evaluate(result, capture)
     assert report.completeness == 1.0 and report.label_accuracy == 1.0
-    assert report.overall.mean_mm < 0.5  # measured 0.26 mm on a 6-frame capture
+    assert report.overall.mean_mm < 0.5  # measured 0.26 mm
 
 
 def test_support_counts_views_against_the_cameras_that_see_anything() -> None:
