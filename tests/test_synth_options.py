@@ -66,7 +66,10 @@ def test_motions_ranges_and_speeds(motion: str) -> None:
     assert len(poses) == len(times)
     flex = np.array([p.flexion_rad for p in poses])
     twist = np.array([p.twist_rad + p.pelvis_rotvec[2] for p in poses])
-    assert np.all(np.abs(flex) < np.deg2rad(45)) and np.all(np.abs(twist) < np.deg2rad(60))
+    max_twist_deg = 100 if motion == "golf-swing" else 60  # pelvis 40° plus thorax 50° at the top
+    assert np.all(np.abs(flex) < np.deg2rad(45)) and np.all(np.abs(twist) < np.deg2rad(max_twist_deg))
+    if motion == "golf-swing":
+        assert np.abs(np.diff(twist)).max() / 0.01 > 6.0  # the downswing
     if motion == "serve":
         assert np.abs(np.diff(twist)).max() / 0.01 > 3.0  # rad/s: a fast twist
     if motion == "hip-circles":

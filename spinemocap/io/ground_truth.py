@@ -6,6 +6,8 @@ Layout, next to the session's ``calibration.toml`` and ``images/`` (or ``videos/
       ground_truth.json        metadata (GroundTruthModel): labels, cameras, rate, units, definitions
       arrays.npz               numeric arrays (names, shapes and dtypes listed in the metadata)
       layout.json              the tape layout used (layout schema)
+      calibration_true.toml    the calibration the images were rendered with (the session's
+                               calibration.toml may be deliberately off from it)
       masks/<camera>/<frame:06d>.png   tape masks per camera and frame (0 / 255, holes included)
 
 Arrays (T frames, D dots, C cameras, V mesh vertices, F faces, B balls):
@@ -15,8 +17,11 @@ name                   shape          dtype    meaning
 =====================  =============  =======  ======================================================
 ``dots_m``             (T, D, 3)      float64  hole centres on the tape's outer surface, world metres
 ``normals``            (T, D, 3)      float64  outward unit tape normals at the hole centres
-``projected_px``       (T, D, C, 2)   float64  hole centres projected with the written calibration
-                                               (distorted pixels; NaN behind the camera)
+``projected_px``       (T, D, C, 2)   float64  where the hole centre is in camera C's image: projected
+                                               with the true calibration (``calibration_true.toml``)
+                                               at the camera's capture time (its desync offset and,
+                                               with a rolling shutter, its row's time); distorted
+                                               pixels, NaN behind the camera
 ``visible``            (T, D, C)      bool     ``in_image & facing & unoccluded``
 ``in_image``           (T, D, C)      bool     projected centre inside the image
 ``facing``             (T, D, C)      bool     angle between normal and view ray below ``max_view_angle_deg``
@@ -27,6 +32,10 @@ name                   shape          dtype    meaning
 ``dots_material_sa``   (D, 2)         float64  material coordinates of the hole centres
 ``ball_centres_m``     (T, B, 3)      float32  occluding balls' centres (B may be 0)
 ``ball_radii_m``       (B,)           float32  their radii
+``dots_material_sa_t`` (T, D, 2)      float64  the holes' material coordinates per frame (skin sliding)
+``camera_time_offsets_s`` (C,)        float64  each camera's sub-frame offset (desync)
+``blur_px``            (T, D, C)      float64  image path length of each hole during the exposure
+``renders_per_image``  (T, C)         int32    renders integrated into each image
 =====================  =============  =======  ======================================================
 """
 
@@ -44,6 +53,7 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from spinemocap._arrays import set_frozen
+from spinemocap.geometry import Rig
 from spinemocap.errors import TrackFileError
 from spinemocap.io._files import validation_message
 from spinemocap.io.atomic import write_atomic, write_text_atomic
@@ -93,6 +103,10 @@ class GroundTruthModel(BaseModel):
     dot_definition: str = "centre of the hole on the tape's outer surface (skin + tape thickness along the normal)"
     visibility_definition: str = ("in_image & facing & unoccluded; unoccluded = the renderer's id at the "
                                   "pixel of the ideal projection is this hole (self-occlusion and balls)")
+    true_calibration_file: str | None = Field(
+        None, description="the calibration the images were rendered with, relative to ground_truth/ (the "
+        "session's calibration.toml may be deliberately off from it, see capture.calibration_error_px); "
+        "null in captures older than this field, which were rendered with calibration.toml itself")
     arrays: dict[str, ArraySpec] = Field(description="contents of arrays.npz")
     capture: dict[str, str | int | float | bool | list[float]] = Field(
         default_factory=dict, description="generator settings: preset, seed, motion, occluders, colours, ...")
@@ -185,6 +199,24 @@ class GroundTruth:
         if image.shape != (h, w):
             raise TrackFileError(f"mask is {image.shape[1]}x{image.shape[0]}, expected {w}x{h}", path=path)
         return np.asarray(image > 127)
+
+    @property
+    def true_calibration_path(self) -> Path:
+        """The calibration the images were rendered with: ``ground_truth/calibration_true.toml``,
+        or, for captures older than that file, the session's ``calibration.toml`` (they were
+        rendered with it)."""
+        if self.meta.true_calibration_file is None:
+            return self.directory.parent / "calibration.toml"
+        return _inside(self.directory, self.meta.true_calibration_file, "true_calibration_file")
+
+    def true_rig(self) -> Rig:
+        """The true rig (see :attr:`true_calibration_path`)."""
+        from spinemocap.io.calibration import read_calibration
+
+        path = self.true_calibration_path
+        if not path.is_file():
+            raise TrackFileError("true calibration missing", path=path)
+        return read_calibration(path)
 
     def visibility_counts(self) -> NDArray[np.int64]:
         """Dot-frames seen by 0, 1, 2, 3 and 4+ cameras, (5,)."""

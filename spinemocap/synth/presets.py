@@ -2,8 +2,10 @@
 
 ``paper``: 6 global-shutter cameras, 2448×1600 px, 100 fps, 1 ms exposure, on a 180° arc of
 radius 2.5 m behind the subject (the paper's rig); a 12 mm lens on 3.45 µm pixels gives
-``f ≈ 3500 px``. ``small``: the same arc at 612×400 px with a longer lens (``f = 1750 px``) so the
-holes stay ~7 px wide, for fast tests.
+``f ≈ 3500 px``. ``hd1080`` (1920×1080, ``f = 2745 px``) and ``hd720`` (1280×720, ``f = 1830 px``):
+the same field of view across on cheaper cameras, so the holes are 78 % and 52 % as wide.
+``small``: the same arc at 612×400 px with a longer lens (``f = 1750 px``) so the holes stay ~7 px
+wide, for fast tests. The camera count, arc and frame rate can be overridden per capture.
 
 Every camera gets realistic, slightly different intrinsics (fx/fy within 0.3 %, principal point
 within 1 % of the image size) and mild barrel distortion (``k1 ∈ [−0.12, −0.06]``,
@@ -46,6 +48,8 @@ class RigPreset:
 
 RIG_PRESETS: dict[str, RigPreset] = {
     "paper": RigPreset("paper", (2448, 1600), 3500.0),
+    "hd1080": RigPreset("hd1080", (1920, 1080), 2745.0),
+    "hd720": RigPreset("hd720", (1280, 720), 1830.0, body_rings=120, body_columns=150),
     "small": RigPreset("small", (612, 400), 1750.0, body_rings=100, body_columns=120),
 }
 

@@ -7,6 +7,7 @@ One pass renders, for one pinhole camera, a float colour image and an exact per-
 ``0``                  background
 ``1``                  skin (torso)
 ``2``                  tape (outside the holes)
+``3``                  scenery (background objects, another person)
 ``HOLE_BASE + k``      hole ``k`` of the layout (pixel centre inside the hole)
 ``BALL_BASE + i``      occluding ball ``i``
 =====================  ===========================================
@@ -33,8 +34,9 @@ FloatArray = NDArray[np.float64]
 
 HOLE_BASE = 1 << 16
 BALL_BASE = 1 << 24
-ID_BACKGROUND, ID_SKIN, ID_TAPE = 0, 1, 2
+ID_BACKGROUND, ID_SKIN, ID_TAPE, ID_SCENERY = 0, 1, 2, 3
 MAX_HOLES = 4096
+MAX_LIGHTS = 6
 EGL_PACKAGES = "libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri libgbm1"
 
 _VERTEX = """
@@ -90,21 +92,25 @@ void main() {
 """
 
 _LIGHTING = """
-uniform vec3 light_dir[3];
-uniform vec3 light_col[3];
+uniform vec3 light_dir[MAX_LIGHTS];
+uniform vec3 light_col[MAX_LIGHTS];
+uniform int n_lights;
 uniform vec3 ambient;
 uniform vec3 eye;
-vec3 shade(vec3 albedo, vec3 normal, vec3 world, float specular) {
+vec3 shade_phong(vec3 albedo, vec3 normal, vec3 world, float specular, float shininess) {
     vec3 n = normalize(normal);
     vec3 view = normalize(eye - world);
     if (dot(n, view) < 0.0) n = -n;
     vec3 c = ambient * albedo;
-    for (int i = 0; i < 3; ++i) {
+    for (int i = 0; i < n_lights; ++i) {
         float lambert = max(dot(n, light_dir[i]), 0.0);
         vec3 h = normalize(light_dir[i] + view);
-        c += light_col[i] * (albedo * lambert + specular * pow(max(dot(n, h), 0.0), 40.0));
+        c += light_col[i] * (albedo * lambert + specular * pow(max(dot(n, h), 0.0), shininess));
     }
     return c;
+}
+vec3 shade(vec3 albedo, vec3 normal, vec3 world, float specular) {
+    return shade_phong(albedo, normal, world, specular, 40.0);
 }
 """
 
@@ -116,7 +122,7 @@ in vec3 v_normal;
 in vec2 v_uv;
 layout(location = 0) out vec4 out_colour;
 layout(location = 1) out uint out_id;
-""" + _LIGHTING + """
+""" + _LIGHTING.replace("MAX_LIGHTS", str(MAX_LIGHTS)) + """
 void main() {
     out_colour = vec4(shade(skin_albedo, v_normal, v_world, 0.06), 1.0);
     out_id = 1u;
@@ -127,6 +133,10 @@ _TAPE_FRAGMENT = """
 #version 330
 uniform vec3 skin_albedo;
 uniform vec3 tape_albedo;
+uniform vec3 pattern_albedo;
+uniform int pattern;        // 0 plain, 1 diagonal stripes, 2 camouflage blotches
+uniform float tape_specular;
+uniform float tape_shininess;
 uniform int n_holes;
 uniform float hole_radius;
 uniform sampler2D holes;    // (n_holes, 1) RG32F: hole centres in tape mm
@@ -135,7 +145,7 @@ in vec3 v_normal;
 in vec2 v_uv;
 layout(location = 0) out vec4 out_colour;
 layout(location = 1) out uint out_id;
-""" + _LIGHTING + """
+""" + _LIGHTING.replace("MAX_LIGHTS", str(MAX_LIGHTS)) + """
 void main() {
     float best = 1e30;
     int k = 0;
@@ -148,12 +158,64 @@ void main() {
     vec2 grad = vec2(dFdx(dist), dFdy(dist));
     float g = max(length(grad), 1e-6);
     float cover = clamp(0.5 - (dist - hole_radius) / g, 0.0, 1.0);
-    vec3 tape = shade(tape_albedo, v_normal, v_world, 0.03);
+    vec3 albedo = tape_albedo;
+    if (pattern == 1) {
+        float phase = fract((v_uv.x + v_uv.y) / 8.0);
+        float w = fwidth((v_uv.x + v_uv.y) / 8.0);
+        float on = smoothstep(0.5 - w, 0.5 + w, phase) - smoothstep(1.0 - w, 1.0 + w, phase)
+                   + 1.0 - smoothstep(-w, w, phase);
+        albedo = mix(tape_albedo, pattern_albedo, clamp(on, 0.0, 1.0));
+    } else if (pattern == 2) {
+        float q = sin(v_uv.x * 0.21 + 1.3 * sin(v_uv.y * 0.09)) + sin(v_uv.y * 0.17 + 0.7 * cos(v_uv.x * 0.13));
+        float w = max(fwidth(q), 1e-4);
+        albedo = mix(tape_albedo, pattern_albedo, smoothstep(0.35 - w, 0.35 + w, q));
+    }
+    vec3 tape = shade_phong(albedo, v_normal, v_world, tape_specular, tape_shininess);
     vec3 skin = shade(skin_albedo, v_normal, v_world, 0.06);
     out_colour = vec4(mix(tape, skin, cover), 1.0);
     out_id = (dist < hole_radius) ? uint(HOLE_BASE + k) : 2u;
 }
 """.replace("HOLE_BASE", str(HOLE_BASE))
+
+_PROP_VERTEX = """
+#version 330
+uniform mat3 rot;
+uniform vec3 trans;
+uniform vec4 intr;
+uniform vec2 size;
+uniform vec2 clip;
+in vec3 in_pos;
+in vec3 in_normal;
+in vec3 in_colour;
+out vec3 v_world;
+out vec3 v_normal;
+out vec3 v_colour;
+void main() {
+    vec3 pc = rot * in_pos + trans;
+    float n = clip.x, f = clip.y;
+    gl_Position = vec4(2.0 * intr.x / size.x * pc.x + (2.0 * (intr.z + 0.5) / size.x - 1.0) * pc.z,
+                       2.0 * intr.y / size.y * pc.y + (2.0 * (intr.w + 0.5) / size.y - 1.0) * pc.z,
+                       ((f + n) * pc.z - 2.0 * f * n) / (f - n),
+                       pc.z);
+    v_world = in_pos;
+    v_normal = in_normal;
+    v_colour = in_colour;
+}
+"""
+
+_PROP_FRAGMENT = """
+#version 330
+in vec3 v_world;
+in vec3 v_normal;
+in vec3 v_colour;
+layout(location = 0) out vec4 out_colour;
+layout(location = 1) out uint out_id;
+""" + _LIGHTING.replace("MAX_LIGHTS", str(MAX_LIGHTS)) + """
+void main() {
+    out_colour = vec4(shade(v_colour, v_normal, v_world, 0.08), 1.0);
+    out_id = 3u;
+}
+"""
 
 _BALL_FRAGMENT = """
 #version 330
@@ -164,7 +226,7 @@ in vec3 v_world;
 in vec3 v_normal;
 layout(location = 0) out vec4 out_colour;
 layout(location = 1) out uint out_id;
-""" + _LIGHTING + """
+""" + _LIGHTING.replace("MAX_LIGHTS", str(MAX_LIGHTS)) + """
 void main() {
     out_colour = vec4(shade(ball_albedo, v_normal, v_world, 0.05), 1.0);
     out_id = uint(BALL_BASE + id_offset + v_instance);
@@ -217,11 +279,25 @@ def icosphere(subdivisions: int = 2) -> tuple[FloatArray, NDArray[np.int32]]:
 
 @dataclass(frozen=True, slots=True)
 class Lighting:
-    """Three directional lights (unit directions towards the light, RGB intensities) and ambient."""
+    """Directional lights (unit directions towards the light, RGB intensities; at most
+    ``MAX_LIGHTS``) and ambient. The default is the three-light studio."""
 
     directions: tuple[tuple[float, float, float], ...] = ((0.0, -0.8, 0.6), (0.8, -0.5, 0.2), (-0.8, -0.5, 0.1))
     colours: tuple[tuple[float, float, float], ...] = ((0.55, 0.55, 0.55), (0.2, 0.2, 0.2), (0.2, 0.2, 0.2))
     ambient: tuple[float, float, float] = (0.3, 0.3, 0.3)
+
+
+LIGHTING_PRESETS: dict[str, Lighting] = {
+    # key light above the cameras plus two side fills (the original renders)
+    "studio": Lighting(),
+    # one light high and to the subject's left, little ambient: strong shading across the back
+    "single": Lighting(directions=((-0.6, -0.5, 0.6),), colours=((0.85, 0.85, 0.82),), ambient=(0.12, 0.12, 0.12)),
+    # five lights of a lab ceiling and walls, warm and cold, flat shading
+    "many": Lighting(directions=((0.0, -0.5, 0.9), (0.7, -0.6, 0.3), (-0.7, -0.6, 0.3), (0.3, 0.4, 0.9),
+                                 (-0.3, -0.9, -0.2)),
+                     colours=((0.30, 0.30, 0.32), (0.22, 0.20, 0.17), (0.17, 0.19, 0.22), (0.15, 0.15, 0.15),
+                              (0.08, 0.08, 0.08)), ambient=(0.25, 0.25, 0.25)),
+}
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -258,7 +334,12 @@ class SceneRenderer:
                  hole_radius_mm: float, skin_rgb: tuple[float, float, float],
                  tape_rgb: tuple[float, float, float], ball_rgb: tuple[float, float, float],
                  lighting: Lighting | None = None, max_balls: int = 0, clip_m: tuple[float, float] = (0.2, 30.0),
-                 coarse_ball_radius_m: float = 0.006) -> None:
+                 coarse_ball_radius_m: float = 0.006, tape_pattern: int = 0,
+                 pattern_rgb: tuple[float, float, float] = (1.0, 1.0, 1.0), tape_specular: float = 0.03,
+                 tape_shininess: float = 40.0, scenery: tuple[FloatArray, FloatArray, FloatArray,
+                                                              NDArray[np.int32]] | None = None) -> None:
+        """``scenery``: a static mesh ``(vertices (V, 3), normals (V, 3), colours (V, 3), faces (F, 3))``
+        drawn with id ``ID_SCENERY`` (background objects, another person)."""
         if len(hole_uv_mm) > MAX_HOLES:
             raise RenderError(f"the renderer draws at most {MAX_HOLES} holes, the layout has {len(hole_uv_mm)}")
         self.ctx = create_context()
@@ -268,18 +349,31 @@ class SceneRenderer:
         self.skin_prog = ctx.program(vertex_shader=_VERTEX, fragment_shader=_SKIN_FRAGMENT)
         self.tape_prog = ctx.program(vertex_shader=_VERTEX, fragment_shader=_TAPE_FRAGMENT)
         self.ball_prog = ctx.program(vertex_shader=_BALL_VERTEX, fragment_shader=_BALL_FRAGMENT)
-        self._programs = (self.skin_prog, self.tape_prog, self.ball_prog)
+        self.prop_prog = ctx.program(vertex_shader=_PROP_VERTEX, fragment_shader=_PROP_FRAGMENT)
+        self._programs = (self.skin_prog, self.tape_prog, self.ball_prog, self.prop_prog)
         light = lighting or Lighting()
-        dirs = np.array(light.directions, float)
-        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+        n_lights = len(light.directions)
+        if not 1 <= n_lights <= MAX_LIGHTS or len(light.colours) != n_lights:
+            raise RenderError(f"lighting needs 1..{MAX_LIGHTS} lights with one colour each, got "
+                              f"{n_lights} directions and {len(light.colours)} colours")
+        dirs = np.zeros((MAX_LIGHTS, 3))
+        dirs[:n_lights] = np.array(light.directions, float)
+        dirs[:n_lights] /= np.linalg.norm(dirs[:n_lights], axis=1, keepdims=True)
+        cols = np.zeros((MAX_LIGHTS, 3))
+        cols[:n_lights] = light.colours
         for prog in self._programs:
             prog["light_dir"].write(dirs.astype("f4").tobytes())
-            prog["light_col"].write(np.array(light.colours, "f4").tobytes())
+            prog["light_col"].write(cols.astype("f4").tobytes())
+            prog["n_lights"].value = n_lights
             prog["ambient"].value = tuple(light.ambient)
             prog["clip"].value = clip_m
         self.skin_prog["skin_albedo"].value = tuple(skin_rgb)
         self.tape_prog["skin_albedo"].value = tuple(skin_rgb)
         self.tape_prog["tape_albedo"].value = tuple(tape_rgb)
+        self.tape_prog["pattern_albedo"].value = tuple(pattern_rgb)
+        self.tape_prog["pattern"].value = int(tape_pattern)
+        self.tape_prog["tape_specular"].value = float(tape_specular)
+        self.tape_prog["tape_shininess"].value = float(tape_shininess)
         self.tape_prog["n_holes"].value = len(hole_uv_mm)
         self.tape_prog["hole_radius"].value = float(hole_radius_mm)
         self.ball_prog["ball_albedo"].value = tuple(ball_rgb)
@@ -315,6 +409,13 @@ class SceneRenderer:
                 vao = ctx.vertex_array(self.ball_prog, [(vbo, "3f", "in_pos"), (buf, "4f/i", "in_ball")], ibo)
                 self._ball_parts.append((vao, buf, 0))
         self._ball_order = np.zeros(0, dtype=np.int64)
+        self.prop_vao: Any = None
+        if scenery is not None and len(scenery[3]):
+            pv, pn, pc, pf = scenery
+            data = np.hstack([pv, pn, pc]).astype("f4")
+            self.prop_vao = ctx.vertex_array(self.prop_prog, [(ctx.buffer(data.tobytes()), "3f 3f 3f", "in_pos",
+                                                                "in_normal", "in_colour")],
+                                             ctx.buffer(np.ascontiguousarray(pf, "i4").tobytes()))
 
     # --- scene updates ------------------------------------------------------------------
     def set_body(self, vertices_m: FloatArray, normals: FloatArray) -> None:
@@ -378,6 +479,8 @@ class SceneRenderer:
         self.hole_tex.use(0)
         self.body_vao.render()
         self.tape_vao.render()
+        if self.prop_vao is not None:
+            self.prop_vao.render()
         offset = 0
         for vao, _, count in self._ball_parts:
             if count:

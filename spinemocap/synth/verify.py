@@ -2,8 +2,8 @@
 
 :func:`hole_offsets_px` measures, in the written images, where the bright holes are (a
 background-normalised intensity centroid inside each hole's projected ellipse, dilated by
-1.5 px) and compares them with the ground-truth centres projected through the written
-calibration. It uses only ``calibration.toml``, the images and ``ground_truth/``.
+1.5 px) and compares them with the ground-truth centres projected through the true calibration
+(``ground_truth/calibration_true.toml``). It uses only the images and ``ground_truth/``.
 """
 
 from __future__ import annotations
@@ -15,7 +15,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from spinemocap.geometry import Camera, tangent_basis
-from spinemocap.io.calibration import read_calibration
 from spinemocap.io.ground_truth import load_ground_truth
 
 FloatArray = NDArray[np.float64]
@@ -70,7 +69,7 @@ def hole_offsets_px(session_dir: str | Path, *, channel: int = 0) -> FloatArray:
     but pink). Needs an image-folder session."""
     session = Path(session_dir)
     gt = load_ground_truth(session)
-    rig = read_calibration(session / "calibration.toml")
+    rig = gt.true_rig()
     radius = gt.meta.capture.get("dot_radius_m", 0.005)
     radius_m = float(radius) if isinstance(radius, int | float) else 0.005
     fmt = str(gt.meta.capture.get("image_format", "png"))
