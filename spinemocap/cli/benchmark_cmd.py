@@ -1,4 +1,4 @@
-"""``spinemocap benchmark paper``: regenerate the paper's tables on synthetic captures."""
+"""``spinemocap benchmark paper`` (the paper's tables) and ``spinemocap benchmark conditions``."""
 
 from __future__ import annotations
 
@@ -61,6 +61,64 @@ def paper(
         typer.echo(f"wrote the tables into {docs} and plots into {image_dir}")
     typer.echo(f"wrote {work / 'paper_results.json'} and {work / 'paper_tables.md'} "
                f"({time.perf_counter() - t0:.0f} s)")
+
+
+@benchmark_app.command("conditions")
+def conditions(
+    work: Annotated[Path, typer.Option(help="Folder for captures and tracks.")] = Path("benchmark-conditions"),
+    quick: Annotated[bool, typer.Option("--quick", help="The CI-sized matrix (a subset, 5 frames each).")] = False,
+    frames: Annotated[int | None, typer.Option(help="Frames per condition (default 5 with --quick, else 20).")
+                      ] = None,
+    only: Annotated[str | None, typer.Option(help="Comma-separated condition names instead of the matrix.")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of every capture.")] = 0,
+    machine: Annotated[str, typer.Option(help="What the run used, for the docs.")] = "unstated machine",
+    docs: Annotated[Path | None, typer.Option(
+        help="Write the table into this benchmarks.md (between the conditions markers) and pictures into "
+             "its img/ folder.")] = None,
+    reuse: Annotated[bool, typer.Option("--reuse/--rerender", help="Reuse captures made with the same settings.")
+                     ] = True,
+    list_only: Annotated[bool, typer.Option("--list", help="List the conditions and exit.")] = False,
+) -> None:
+    """Track a matrix of capture conditions (one factor at a time from a reference, plus hard
+    combinations) and print errors, completeness, labels, false points, failed frames and the
+    error by number of cameras per condition."""
+    from spinemocap.compare.tables import write_docs_section
+    from spinemocap.evaluation.conditions import (
+        BEGIN,
+        END,
+        SECTION,
+        format_table,
+        markdown,
+        run_conditions,
+        save_pictures,
+        select_conditions,
+    )
+    from spinemocap.io.atomic import write_text_atomic
+
+    chosen = select_conditions(quick=quick, only=tuple(n.strip() for n in (only or "").split(",") if n.strip()))
+    if list_only:
+        for c in chosen:
+            typer.echo(f"{c.name:<26} {c.factor:<12} {c.changes}")
+        return
+    n_frames = frames if frames is not None else (5 if quick else 20)
+    t0 = time.perf_counter()
+    results = run_conditions(chosen, work, n_frames=n_frames, seed=seed, reuse=reuse,
+                             progress=lambda msg: typer.echo(f"… {msg}", err=True))
+    for line in format_table(results):
+        typer.echo(line)
+    command = ("spinemocap benchmark conditions" + (" --quick" if quick else "")
+               + (f" --frames {frames}" if frames is not None else "") + (f" --only {only}" if only else "")
+               + (f" --seed {seed}" if seed else ""))
+    text = markdown(results, command=command, machine=machine, n_frames=n_frames)
+    write_text_atomic(work / "conditions.md", text)
+    write_text_atomic(work / "conditions.json", json.dumps([r.to_dict() for r in results], indent=1,
+                                                           allow_nan=True, default=str))
+    if docs is not None:
+        pictures = save_pictures(results, docs.parent / "img")
+        write_docs_section(docs, text, begin=BEGIN, end=END, heading=SECTION,
+                           intro="Regenerate with `spinemocap benchmark conditions --docs docs/benchmarks.md`.")
+        typer.echo(f"wrote the table into {docs} and {len(pictures)} pictures into {docs.parent / 'img'}")
+    typer.echo(f"wrote {work / 'conditions.md'} and {work / 'conditions.json'} ({time.perf_counter() - t0:.0f} s)")
 
 
 def register(app: typer.Typer) -> None:

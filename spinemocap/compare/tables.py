@@ -209,19 +209,21 @@ def plot_error_by_visibility(results: PaperResults, path: str | Path) -> Path:
     return Path(path)
 
 
-def write_docs_section(benchmarks_md: str | Path, body: str) -> Path:
-    """Put ``body`` between the paper-table markers of ``benchmarks_md`` (re-read right before writing).
+def write_docs_section(benchmarks_md: str | Path, body: str, *, begin: str = BEGIN, end: str = END,
+                       heading: str = SECTION,
+                       intro: str = "Regenerate with `spinemocap benchmark paper` (see `docs/comparisons.md`).") -> Path:
+    """Put ``body`` between the ``begin``/``end`` markers (default: the paper tables') of
+    ``benchmarks_md`` (re-read right before writing).
 
-    Only this section changes; the file and the section are created when missing.
+    Only this section changes; the file and the section (``heading``, ``intro``) are created when missing.
     """
     path = Path(benchmarks_md)
     text = path.read_text(encoding="utf-8") if path.exists() else "# Benchmarks\n"
-    block = f"{BEGIN}\n{body.rstrip()}\n{END}"
-    if BEGIN in text and END in text and text.index(BEGIN) < text.index(END):
-        head, rest = text.split(BEGIN, 1)
-        _, tail = rest.split(END, 1)
+    block = f"{begin}\n{body.rstrip()}\n{end}"
+    if begin in text and end in text and text.index(begin) < text.index(end):
+        head, rest = text.split(begin, 1)
+        _, tail = rest.split(end, 1)
         text = head + block + tail
     else:
-        text = text.rstrip("\n") + f"\n\n{SECTION}\n\nRegenerate with `spinemocap benchmark paper` (see "\
-            f"`docs/comparisons.md`).\n\n{block}\n"
+        text = text.rstrip("\n") + f"\n\n{heading}\n\n{intro}\n\n{block}\n"
     return write_text_atomic(path, text)

@@ -203,6 +203,7 @@ def make_capture(
     tape_stretch: float = 0.0,
     skin_slide_mm: float = 0.0,
     max_blur_samples: int = 64,
+    start_s: float = 0.0,
 ) -> CaptureInfo:
     """Render a synthetic capture into ``out_dir`` as a session folder (docs/data_model.md#session-folder) plus ground truth.
 
@@ -249,6 +250,7 @@ def make_capture(
         is kept as ``ground_truth/calibration_true.toml``.
     tape_stretch, skin_slide_mm : peak non-uniform along-tape stretch (0.1 = 10 %) and skin
         sliding amplitude (see :mod:`spinemocap.synth.skin`).
+    start_s : time of frame 0 in the motion (e.g. to start at the deepest part of a bend).
 
     Returns
     -------
@@ -312,7 +314,7 @@ def make_capture(
     skin = SkinMotion.create(tape, shape, stretch=tape_stretch, slide_mm=skin_slide_mm, seed=seed)
     n_dots, n_cams_, = tape_layout.n_dots, len(rig)
     cam_offsets = camera_time_offsets_s(n_cams_, desync_ms, seed=seed)
-    times = np.arange(n_frames) / rp.rate_hz
+    times = start_s + np.arange(n_frames) / rp.rate_hz
     exposure_s = (rp.exposure_ms if exposure_ms is None else exposure_ms) / 1000.0
     blur_s = exposure_s if motion_blur else 0.0
     readout_s = rolling_shutter_ms / 1000.0
@@ -483,7 +485,7 @@ def make_capture(
                  "calibration_error_px": calibration_error_px,
                  "calibration_error_achieved_px": [float(v) for v in achieved_px],
                  "calibration_triangulation_residual_px": residual_px,
-                 "tape_stretch": tape_stretch, "skin_slide_mm": skin_slide_mm,
+                 "tape_stretch": tape_stretch, "skin_slide_mm": skin_slide_mm, "start_s": start_s,
                  "camera_time_offsets_ms": [float(v) * 1000.0 for v in cam_offsets]},
         visibility_table={k: int(v) for k, v in zip(("0", "1", "2", "3", "4+"), table, strict=True)})
     write_ground_truth(gt_dir, meta, {

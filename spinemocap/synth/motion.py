@@ -109,8 +109,7 @@ def _lateral_bend(t: FloatArray, shape: BodyShape, rng: np.random.Generator) -> 
 
 def _golf_swing(t: FloatArray, shape: BodyShape, rng: np.random.Generator) -> tuple[SpinePose, ...]:
     period = rng.uniform(1.3, 1.5)
-    phase = rng.uniform(0.0, 1.0)
-    u = np.mod(t / period + phase, 1.0)
+    u = np.mod(t / period, 1.0)  # from address: the downswing is at 0.6–0.8 periods, t ≈ 0.8–1.2 s
     # backswing 0 → 1 over 60 % of the cycle, downswing 1 → −0.6 over 20 %, return over 20 %
     k = np.where(u < 0.6, 0.5 * (1 - np.cos(np.pi * u / 0.6)),
                  np.where(u < 0.8, 1 - 1.6 * 0.5 * (1 - np.cos(np.pi * (u - 0.6) / 0.2)),

@@ -1,0 +1,297 @@
+"""The conditions benchmark: the whole pipeline over a matrix of capture conditions.
+
+Every condition is a set of :func:`spinemocap.synth.make_capture` settings: the *reference* (a
+realistic lab recording: Fitzpatrick III skin, blue matte tape, 1 ms exposure integrated, sensor
+noise, JPEG files, a calibration 0.3 px off, 5 % tape stretch and 3 mm skin sliding), then one
+factor changed at a time, then a few hard combinations. Each capture is tracked as a new user
+would (``spinemocap track`` with the default configuration, which learns the tape colour from
+the session) and evaluated against its ground truth.
+
+Per condition: 3D error of the estimated dot-frames (mean, median, p95, max; mm), completeness
+(estimated / all dot-frames), label accuracy (estimates nearer their own ground-truth dot than
+any other), **false points per frame** — estimates that are not their dot: farther than
+``gate_mm`` (5 mm) from it or nearer another dot (a wrong label) — failed frames (the fit
+failed), and the mean error split by how many cameras saw the dot.
+
+The ``body`` key names the body model; only ``procedural`` (the generalised-cylinder torso) is
+rendered by this build, and the reference will switch to a realistic body when one is available.
+"""
+
+from __future__ import annotations
+
+import inspect
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from spinemocap.errors import SpinemocapError, UsageError
+from spinemocap.evaluation.tracks import VIEW_BINS, Evaluation
+
+ProgressFn = Callable[[str], None]
+GATE_MM = 5.0
+BEGIN, END = "<!-- conditions:begin -->", "<!-- conditions:end -->"
+SECTION = "## Conditions"
+
+REFERENCE: dict[str, Any] = {
+    "body": "procedural", "preset": "small", "motion": "hip-circles", "skin_tone": "fitzpatrick-3",
+    "tape_colour": "blue", "tape_pattern": "plain", "tape_finish_name": "matte", "background": "dark",
+    "lighting": "studio", "motion_blur": True, "exposure_ms": 1.0, "noise_scale": 1.0, "image_format": "jpg",
+    "jpeg_quality": 92, "video": False, "calibration_error_px": 0.3, "tape_stretch": 0.05, "skin_slide_mm": 3.0,
+    "occluders": "none", "n_cams": None, "rate_hz": None, "rolling_shutter_ms": 0.0, "desync_ms": 0.0,
+    "start_s": 0.0, "video_codec": "mp4v", "video_bitrate_mbps": None,
+}
+
+
+@dataclass(frozen=True, slots=True)
+class Condition:
+    """A named change of the reference (``changes``) in group ``factor``; ``quick``: in the quick matrix."""
+
+    name: str
+    factor: str
+    changes: dict[str, Any] = field(default_factory=dict)
+    quick: bool = False
+
+    def settings(self) -> dict[str, Any]:
+        unknown = set(self.changes) - set(REFERENCE)
+        if unknown:
+            raise UsageError(f"condition {self.name}: unknown settings {', '.join(sorted(unknown))}")
+        return {**REFERENCE, **self.changes}
+
+
+_BEND = {"start_s": 1.5}  # the deepest part of the bends
+CONDITIONS: tuple[Condition, ...] = (
+    Condition("reference", "reference", quick=True),
+    Condition("skin-fitzpatrick-1", "skin", {"skin_tone": "fitzpatrick-1"}),
+    Condition("skin-fitzpatrick-6", "skin", {"skin_tone": "fitzpatrick-6"}, quick=True),
+    Condition("tape-black", "tape", {"tape_colour": "black"}, quick=True),
+    Condition("tape-white", "tape", {"tape_colour": "white"}, quick=True),
+    Condition("tape-beige", "tape", {"tape_colour": "beige"}, quick=True),
+    Condition("tape-pink", "tape", {"tape_colour": "pink"}),
+    Condition("tape-red", "tape", {"tape_colour": "red"}),
+    Condition("tape-green", "tape", {"tape_colour": "green"}),
+    Condition("tape-stripes", "tape", {"tape_pattern": "stripes"}, quick=True),
+    Condition("tape-glossy", "tape", {"tape_finish_name": "glossy"}),
+    Condition("background-bright", "background", {"background": "bright"}, quick=True),
+    Condition("background-cluttered", "background", {"background": "cluttered"}, quick=True),
+    Condition("light-single", "lighting", {"lighting": "single"}, quick=True),
+    Condition("light-many", "lighting", {"lighting": "many"}),
+    Condition("exposure-8ms", "camera", {"exposure_ms": 8.0}),
+    Condition("rolling-shutter-10ms", "camera", {"rolling_shutter_ms": 10.0}, quick=True),
+    Condition("desync-5ms", "camera", {"desync_ms": 5.0}, quick=True),
+    Condition("noise-x4", "camera", {"noise_scale": 4.0}),
+    Condition("jpeg-q50", "camera", {"jpeg_quality": 50}, quick=True),
+    Condition("mp4-1.5mbps", "camera", {"video": True, "video_codec": "mp4v", "video_bitrate_mbps": 1.5}),
+    Condition("calibration-1px", "camera", {"calibration_error_px": 1.0}, quick=True),
+    Condition("cameras-3", "camera", {"n_cams": 3}, quick=True),
+    Condition("cameras-12", "camera", {"n_cams": 12}),
+    Condition("hd720", "camera", {"preset": "hd720"}),
+    Condition("forward-bend-70", "motion", {"motion": "forward-bend", **_BEND}, quick=True),
+    Condition("extension", "motion", {"motion": "extension", **_BEND}),
+    Condition("lateral-bend", "motion", {"motion": "lateral-bend"}),
+    Condition("serve", "motion", {"motion": "serve"}),
+    Condition("golf-swing-200fps", "motion", {"motion": "golf-swing", "rate_hz": 200.0, "start_s": 0.9},
+              quick=True),
+    Condition("walking", "motion", {"motion": "walking"}),
+    Condition("jogging", "motion", {"motion": "jogging"}, quick=True),
+    Condition("stretch-10-slide-8mm", "skin motion", {"tape_stretch": 0.10, "skin_slide_mm": 8.0}),
+    Condition("occluders-moderate", "occlusion", {"occluders": "moderate"}),
+    Condition("black-on-dark-cluttered", "hard", {"skin_tone": "fitzpatrick-6", "tape_colour": "black",
+                                                  "background": "cluttered"}, quick=True),
+    Condition("serve-blur-8ms", "hard", {"motion": "serve", "exposure_ms": 8.0}, quick=True),
+    Condition("budget-lab", "hard", {"n_cams": 3, "video": True, "video_codec": "mp4v",
+                                     "video_bitrate_mbps": 1.5, "calibration_error_px": 1.0, "desync_ms": 5.0,
+                                     "rolling_shutter_ms": 10.0}),
+)
+
+
+def select_conditions(*, quick: bool, only: tuple[str, ...] = ()) -> tuple[Condition, ...]:
+    """The quick or full matrix, or the conditions named in ``only`` (unknown names fail)."""
+    if only:
+        known = {c.name: c for c in CONDITIONS}
+        missing = [n for n in only if n not in known]
+        if missing:
+            raise UsageError(f"unknown condition {missing[0]!r}; choose one of: {', '.join(known)}")
+        return tuple(known[n] for n in only)
+    return tuple(c for c in CONDITIONS if c.quick or not quick)
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class ConditionResult:
+    """One tracked condition; ``evaluation`` None with ``unavailable`` saying why."""
+
+    condition: Condition
+    session: Path
+    evaluation: Evaluation | None
+    unavailable: str
+    failed_frames: int
+    visibility: list[int]
+    render_s: float
+    track_s: float
+
+    def false_points_per_frame(self, gate_mm: float = GATE_MM) -> float:
+        ev = self.evaluation
+        if ev is None or not len(ev.frames):
+            return float("nan")
+        wrong = ev.estimated & ((np.nan_to_num(ev.errors_mm, nan=np.inf) > gate_mm) | ~ev.label_correct)
+        return float(wrong.sum() / len(ev.frames))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.condition.name, "factor": self.condition.factor, "settings": self.condition.settings(),
+                "session": str(self.session), "evaluation": None if self.evaluation is None else
+                self.evaluation.to_dict(), "unavailable": self.unavailable, "failed_frames": self.failed_frames,
+                "false_points_per_frame": self.false_points_per_frame(), "gate_mm": GATE_MM,
+                "visibility_0_1_2_3_4plus": self.visibility, "render_s": self.render_s, "track_s": self.track_s}
+
+
+def _capture_kwargs(settings: dict[str, Any]) -> dict[str, Any]:
+    from spinemocap.synth import make_capture
+
+    kwargs = {k: v for k, v in settings.items() if v is not None}
+    body = kwargs.pop("body")
+    accepted = inspect.signature(make_capture).parameters
+    if body != "procedural":
+        if "body" not in accepted:
+            raise UsageError(f"body {body!r} is not available in this build (only 'procedural')")
+        kwargs["body"] = body
+    return kwargs
+
+
+def _render(session: Path, settings: dict[str, Any], n_frames: int, seed: int, reuse: bool) -> float:
+    from spinemocap.synth import make_capture
+
+    stamp = session / "condition.json"
+    wanted = {"settings": settings, "frames": n_frames, "seed": seed}
+    if reuse and stamp.is_file() and (session / "ground_truth" / "ground_truth.json").is_file():
+        try:
+            if json.loads(stamp.read_text(encoding="utf-8")) == wanted:
+                return 0.0
+        except ValueError:
+            pass
+    t0 = time.perf_counter()
+    make_capture(session, n_frames=n_frames, seed=seed, overwrite=True, **_capture_kwargs(settings))
+    stamp.write_text(json.dumps(wanted, indent=1), encoding="utf-8")
+    return time.perf_counter() - t0
+
+
+def run_condition(condition: Condition, work_dir: Path, *, n_frames: int, seed: int, reuse: bool = True,
+                  config_values: dict[str, Any] | None = None) -> ConditionResult:
+    """Render (or reuse), track and evaluate one condition under ``work_dir/<name>``."""
+    from spinemocap.config import resolve_config
+    from spinemocap.evaluation.tracks import evaluate_track
+    from spinemocap.io.ground_truth import load_ground_truth
+    from spinemocap.tracking import run_track
+
+    session = work_dir / condition.name
+    settings = condition.settings()
+    try:
+        render_s = _render(session, settings, n_frames, seed, reuse)
+    except SpinemocapError as exc:
+        return ConditionResult(condition, session, None, f"render: {' '.join(str(exc).split())}", 0, [], 0.0, 0.0)
+    visibility = [int(v) for v in load_ground_truth(session).visibility_counts()]
+    t0 = time.perf_counter()
+    try:
+        config = resolve_config({**(config_values or {}), "frames": {"start": 0, "stop": n_frames}})
+        track = run_track(session, session / "track.npz", config, restart=True)
+        evaluation = evaluate_track(track, session)
+    except (SpinemocapError, ImportError) as exc:
+        return ConditionResult(condition, session, None, f"{type(exc).__name__}: {' '.join(str(exc).split())}", 0,
+                               visibility, render_s, time.perf_counter() - t0)
+    return ConditionResult(condition, session, evaluation, "", len(track.failed_frames), visibility, render_s,
+                           time.perf_counter() - t0)
+
+
+def run_conditions(conditions: tuple[Condition, ...], work_dir: str | Path, *, n_frames: int, seed: int = 0,
+                   reuse: bool = True, config_values: dict[str, Any] | None = None,
+                   progress: ProgressFn | None = None) -> list[ConditionResult]:
+    work = Path(work_dir)
+    work.mkdir(parents=True, exist_ok=True)
+    results = []
+    for i, condition in enumerate(conditions):
+        if progress is not None:
+            progress(f"[{i + 1}/{len(conditions)}] {condition.name}")
+        results.append(run_condition(condition, work, n_frames=n_frames, seed=seed, reuse=reuse,
+                                     config_values=config_values))
+    return results
+
+
+def _f(value: float, digits: int = 2) -> str:
+    return "–" if not np.isfinite(value) else f"{value:.{digits}f}"
+
+
+COLUMNS: tuple[str, ...] = ("condition", "factor", "mean mm", "median", "p95", "max", "complete", "labels",
+                            "false/frame", "failed", *(f"{v} cams" for v in VIEW_BINS[1:]))
+
+
+def table_rows(results: list[ConditionResult]) -> list[list[str]]:
+    rows = []
+    for r in results:
+        ev = r.evaluation
+        if ev is None:
+            rows.append([r.condition.name, r.condition.factor, f"unavailable: {r.unavailable}"]
+                        + [""] * (len(COLUMNS) - 3))
+            continue
+        o, views = ev.overall, ev.by_views()
+        rows.append([r.condition.name, r.condition.factor, _f(o.mean_mm), _f(o.median_mm), _f(o.p95_mm),
+                     _f(o.max_mm), _f(ev.completeness, 3), _f(ev.label_accuracy, 3),
+                     _f(r.false_points_per_frame(), 1), str(r.failed_frames),
+                     *(_f(views[v].mean_mm) for v in VIEW_BINS[1:])])
+    return rows
+
+
+def format_table(results: list[ConditionResult]) -> list[str]:
+    """A plain-text table for the terminal."""
+    rows = [list(COLUMNS)] + table_rows(results)
+    widths = [max(len(r[i]) for r in rows if len(r) > i) for i in range(len(COLUMNS))]
+    return ["  ".join(cell.ljust(w) if i < 2 else cell.rjust(w) for i, (cell, w) in enumerate(zip(r, widths,
+                                                                                               strict=False)))
+            for r in rows]
+
+
+def markdown(results: list[ConditionResult], *, command: str, machine: str, n_frames: int) -> str:
+    ref = REFERENCE
+    lines = [f"Command: `{command}` ({n_frames} frames per condition; machine: {machine}).", "",
+             "Reference condition: " + ", ".join(f"{k} {v}" for k, v in ref.items() if v is not None) + ".",
+             "Each other row changes what its name says. Errors in mm over the estimated dot-frames; "
+             f"*false/frame*: estimates farther than {GATE_MM:g} mm from their dot or nearer another dot, per "
+             "frame; *failed*: frames whose fit failed; *k cams*: mean error of dots seen by k cameras.", "",
+             "| " + " | ".join(COLUMNS) + " |", "|" + "|".join(["---"] * 2 + ["---:"] * (len(COLUMNS) - 2)) + "|"]
+    lines += ["| " + " | ".join(row) + " |" for row in table_rows(results)]
+    return "\n".join(lines) + "\n"
+
+
+PICTURES: dict[str, str] = {"black-on-dark-cluttered": "conditions_black_tape_dark_skin_cluttered.png",
+                            "background-cluttered": "conditions_cluttered.png",
+                            "serve-blur-8ms": "conditions_motion_blur.png",
+                            "tape-stripes": "conditions_striped_tape.png"}
+
+
+def save_pictures(results: list[ConditionResult], image_dir: str | Path, *, camera: int = 2,
+                  margin_px: int = 40) -> list[Path]:
+    """Crops of frame 0 of one camera around the tape for the conditions in :data:`PICTURES`."""
+    import cv2
+
+    from spinemocap.io.ground_truth import load_ground_truth
+    from spinemocap.io.session import open_session
+
+    out = []
+    for r in results:
+        if r.condition.name not in PICTURES:
+            continue
+        gt = load_ground_truth(r.session)
+        with open_session(r.session) as session:
+            image = session.read_frame(0)[camera]
+        px = gt.projected_px[0, :, camera]
+        px = px[np.isfinite(px).all(axis=1)]
+        h, w = image.shape[:2]
+        u0, v0 = (np.maximum(px.min(axis=0) - margin_px, 0)).astype(int)
+        u1, v1 = np.minimum(px.max(axis=0) + margin_px, (w - 1, h - 1)).astype(int)
+        path = Path(image_dir) / PICTURES[r.condition.name]
+        path.parent.mkdir(parents=True, exist_ok=True)
+        cv2.imwrite(str(path), np.ascontiguousarray(image[v0:v1 + 1, u0:u1 + 1, ::-1]))
+        out.append(path)
+    return out
