@@ -271,7 +271,7 @@ PICTURES: dict[str, str] = {"black-on-dark-cluttered": "conditions_black_tape_da
 
 
 def save_pictures(results: list[ConditionResult], image_dir: str | Path, *, camera: int = 2,
-                  margin_px: int = 40) -> list[Path]:
+                  margin_px: int = 110) -> list[Path]:
     """Crops of frame 0 of one camera around the tape for the conditions in :data:`PICTURES`."""
     import cv2
 
