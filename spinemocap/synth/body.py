@@ -15,6 +15,11 @@ twist ``τ`` (about +Z); the axis integrates the frame's up vector,
 the back lies ``d(s)`` behind the axis (bending by ``κ`` stretches it by ``1 + κ d``) and
 because the pose scales the cross-section widths (``stretch_across``).
 
+The back may carry a relief (:mod:`spinemocap.synth.relief`: spinal furrow, paraspinal
+muscles, scapulae, iliac crests, skin folds): a displacement ``h(s, x)`` along the profile's
+outward normal in the cross-section plane, ``x = w(s) g(a) sin(a)`` the lateral offset, faded
+out towards the flanks (``cos a`` from 0.35 to 0) so the front stays smooth.
+
 ``(s, a)`` are *material coordinates*: a skin point keeps them for the whole sequence, so mesh
 vertex ids and the tape's attachment are consistent over time.
 """
@@ -27,9 +32,14 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.interpolate import CubicSpline, PchipInterpolator
 
+from spinemocap.synth.relief import FURROW_KNOTS_S, BackRelief, calibrate_furrow, relief_m
+
 FloatArray = NDArray[np.float64]
 
 _KNOTS_S = np.array([0.0, 0.15, 0.35, 0.55, 0.75, 0.9, 1.0])
+#: body builds: (width, depth) factors of the cross-section, slim to obese
+BUILDS: dict[str, tuple[float, float]] = {"slim": (0.88, 0.82), "average": (1.0, 1.0),
+                                          "broad": (1.1, 1.1), "obese": (1.22, 1.45)}
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -49,6 +59,8 @@ class BodyShape:
         ``β`` of the cross-section profile (0 ellipse … 1 rounded square).
     lordosis_rad : float
         Amplitude of the rest sagittal curve ``φ_rest(s) = lordosis·(s² − 0.8 s) + 0.12``.
+    relief : BackRelief
+        Furrow, muscles and bones on the back (default: none, the smooth torso).
     """
 
     length_m: float
@@ -57,22 +69,69 @@ class BodyShape:
     half_depth_m: FloatArray
     boxiness: float
     lordosis_rad: float
+    relief: BackRelief = BackRelief()
     _width: PchipInterpolator = field(init=False, repr=False)
     _depth: PchipInterpolator = field(init=False, repr=False)
+    _furrow: PchipInterpolator = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "_width", PchipInterpolator(_KNOTS_S, np.asarray(self.half_width_m, float)))
         object.__setattr__(self, "_depth", PchipInterpolator(_KNOTS_S, np.asarray(self.half_depth_m, float)))
+        amps = np.zeros_like(FURROW_KNOTS_S)
+        object.__setattr__(self, "_furrow", PchipInterpolator(FURROW_KNOTS_S, amps))
+        if self.relief.any:
+            amps = calibrate_furrow(self.relief, self.rest_section, length_m=self.length_m)
+            object.__setattr__(self, "_furrow", PchipInterpolator(FURROW_KNOTS_S, amps))
 
     @classmethod
-    def from_seed(cls, seed: int) -> BodyShape:
+    def from_seed(cls, seed: int, *, build: str = "average", relief: BackRelief = BackRelief()) -> BodyShape:
+        """Proportions drawn from ``seed``; ``build`` scales widths and depths (see :data:`BUILDS`)."""
+        if build not in BUILDS:
+            raise ValueError(f"unknown body build {build!r}; choose one of: {', '.join(BUILDS)}")
         rng = np.random.default_rng([seed, 0xB0D7])
         scale = rng.uniform(0.92, 1.08)
+        wide, deep = BUILDS[build]
         width = np.array([0.165, 0.160, 0.135, 0.150, 0.170, 0.185, 0.150]) * scale * rng.uniform(0.93, 1.07, 7)
         depth = np.array([0.110, 0.105, 0.095, 0.105, 0.115, 0.110, 0.090]) * scale * rng.uniform(0.93, 1.07, 7)
         return cls(length_m=0.60 * scale, base_height_m=0.92 + rng.uniform(-0.03, 0.03),
-                   half_width_m=width, half_depth_m=depth, boxiness=rng.uniform(0.35, 0.6),
-                   lordosis_rad=rng.uniform(0.8, 1.2))
+                   half_width_m=width * wide, half_depth_m=depth * deep, boxiness=rng.uniform(0.35, 0.6),
+                   lordosis_rad=rng.uniform(0.8, 1.2), relief=relief)
+
+    def furrow_amplitude(self, s: FloatArray) -> FloatArray:
+        """Calibrated furrow amplitude (m) at levels ``s`` (zero without relief)."""
+        return np.asarray(self._furrow(np.clip(s, 0, 1)), dtype=float)
+
+    def profile(self, s: FloatArray, a: FloatArray, *, stretch: float = 1.0, flexion_rad: float = 0.0,
+                lateral_rad: float = 0.0, arm_raise_rad: float = 0.0,
+                furrow_amp_m: FloatArray | None = None) -> FloatArray:
+        """Cross-section points in the local frame (..., 2): lateral ``x`` and ``y`` (−posterior)."""
+        s, a = np.broadcast_arrays(np.asarray(s, dtype=float), np.asarray(a, dtype=float))
+        width = self.half_width(s) * stretch
+        depth = self.half_depth(s)
+        sa, ca = np.sin(a), np.cos(a)
+        beta = self.boxiness
+        g = ((1 - beta) + beta * (sa**4 + ca**4)) ** -0.25
+        x, y = width * g * sa, -depth * g * ca
+        if not self.relief.any:
+            return np.stack([x, y], axis=-1)
+        # outward normal of the base profile in the section plane, by a central difference in a
+        step = 1e-4
+        sp, cp, sm, cm = np.sin(a + step), np.cos(a + step), np.sin(a - step), np.cos(a - step)
+        gp = ((1 - beta) + beta * (sp**4 + cp**4)) ** -0.25
+        gm = ((1 - beta) + beta * (sm**4 + cm**4)) ** -0.25
+        tx, ty = width * (gp * sp - gm * sm), -depth * (gp * cp - gm * cm)
+        norm = np.hypot(tx, ty)
+        amp = self.furrow_amplitude(s) if furrow_amp_m is None else furrow_amp_m
+        h = relief_m(self.relief, amp, s, x, length_m=self.length_m, flexion_rad=flexion_rad,
+                     lateral_rad=lateral_rad, arm_raise_rad=arm_raise_rad)
+        h = h * np.clip(ca / 0.35, 0.0, 1.0)
+        return np.stack([x + h * ty / norm, y - h * tx / norm], axis=-1)
+
+    def rest_section(self, s: float, furrow_amp_m: float) -> tuple[FloatArray, FloatArray]:
+        """Rest cross-section near the midline at level ``s`` as (lateral_m, posterior_m) (N,)."""
+        a = np.linspace(-0.9, 0.9, 3601)
+        xy = self.profile(np.full_like(a, s), a, furrow_amp_m=np.full_like(a, furrow_amp_m))
+        return xy[:, 0], -xy[:, 1]
 
     def half_width(self, s: FloatArray) -> FloatArray:
         return np.asarray(self._width(np.clip(s, 0, 1)), dtype=float)
@@ -92,6 +151,7 @@ class SpinePose:
     ``flexion_rad`` (forward +), ``lateral_rad`` (to +X), ``twist_rad`` (about +Z) are spread
     along the axis by fixed weights (flexion mostly lumbar and thoracic, twist growing upwards).
     ``stretch_across`` scales the cross-section width (skin stretch across the back).
+    ``arm_raise_rad`` (0 = arms hanging) moves the scapulae of a back with relief up and out.
     """
 
     pelvis_m: tuple[float, float, float]
@@ -100,6 +160,7 @@ class SpinePose:
     lateral_rad: float
     twist_rad: float
     stretch_across: float = 1.0
+    arm_raise_rad: float = 0.0
 
 
 def _rot_x(a: FloatArray) -> FloatArray:
@@ -169,6 +230,13 @@ class BackSurface:
         local = _rot_z(tau) @ _rot_y(psi) @ _rot_x(-phi)
         return np.asarray(self._pelvis_rot @ local)
 
+    #: the material ``a`` range of the surface (the whole ring)
+    a_limit = float(np.pi)
+
+    @property
+    def length_m(self) -> float:
+        return self.shape.length_m
+
     def axis(self, s: FloatArray) -> FloatArray:
         return np.asarray(self._axis(np.clip(s, 0, 1)), dtype=float)
 
@@ -178,14 +246,12 @@ class BackSurface:
         # everything but the profile depends on s only: evaluate it once per distinct level
         s_u, inv = np.unique(s.ravel(), return_inverse=True)
         frames = self.frames(s_u)[inv].reshape(*s.shape, 3, 3)
-        width = (self.shape.half_width(s_u) * self.pose.stretch_across)[inv].reshape(s.shape)
-        depth = self.shape.half_depth(s_u)[inv].reshape(s.shape)
         axis = self.axis(s_u)[inv].reshape(*s.shape, 3)
-        sa, ca = np.sin(a), np.cos(a)
-        beta = self.shape.boxiness
-        g = ((1 - beta) + beta * (sa**4 + ca**4)) ** -0.25
+        p = self.pose
         # posterior direction is local −y (the back faces −Y at rest)
-        local = np.stack([width * g * sa, -depth * g * ca, np.zeros_like(sa)], axis=-1)
+        xy = self.shape.profile(s, a, stretch=p.stretch_across, flexion_rad=p.flexion_rad,
+                                lateral_rad=p.lateral_rad, arm_raise_rad=p.arm_raise_rad)
+        local = np.concatenate([xy, np.zeros((*s.shape, 1))], axis=-1)
         return axis + np.einsum("...ij,...j->...i", frames, local)
 
     def normals(self, s: FloatArray, a: FloatArray, *, step: float = 1e-4) -> FloatArray:
