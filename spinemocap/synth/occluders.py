@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from spinemocap.synth.body import BackSurface
+from spinemocap.synth.tape import BodySurface
 
 FloatArray = NDArray[np.float64]
 PARKED_M = np.array([0.0, 0.0, -50.0])
@@ -73,14 +73,14 @@ class FallingBalls:
         """Radii of all balls (B + R,), falling first."""
         return np.concatenate([self.fall_radius_m, self.roll_radius_m])
 
-    def centres(self, t_s: float, surface: BackSurface) -> FloatArray:
+    def centres(self, t_s: float, surface: BodySurface) -> FloatArray:
         """Centres (B + R, 3) of all balls at time ``t_s`` on the body ``surface`` of that instant."""
         lo, hi = self.z_range_m
         z = lo + np.mod(self.z0_m - self.speed_mps * t_s - lo, hi - lo)
         falling = np.column_stack([self.xy_m, z])
         if not len(self.roll_radius_m):
             return falling
-        s = -0.2 + np.mod(self.roll_s0 - self.roll_speed_mps * t_s / surface.shape.length_m, 1.4)
+        s = -0.2 + np.mod(self.roll_s0 - self.roll_speed_mps * t_s / surface.length_m, 1.4)
         on = (s >= 0) & (s <= 1)
         rolling = np.tile(PARKED_M, (len(s), 1))
         if on.any():
