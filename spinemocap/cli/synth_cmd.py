@@ -42,6 +42,13 @@ def synth(
     motion_blur: Annotated[bool, typer.Option("--motion-blur", help="Average renders over the exposure.")] = False,
     exposure_ms: Annotated[float | None, typer.Option(help="Exposure for motion blur (default 1 ms).")] = None,
     no_noise: Annotated[bool, typer.Option("--no-noise", help="No sensor noise.")] = False,
+    body: Annotated[str, typer.Option(help="procedural (fast torso) or anny (body model; pip install 'spinemocap[body]').")] = "procedural",
+    body_build: Annotated[str, typer.Option(help="Body build: slim, average, broad or obese.")] = "average",
+    furrow_mm: Annotated[float | None, typer.Option(help="Procedural body: spinal furrow depth (mm) with muscles, scapulae, iliac crests; default smooth.")] = None,
+    mesh_sequence: Annotated[Path | None, typer.Option(help="Film a mesh sequence: folder of OBJ/PLY (one topology) or .npz (vertices, faces).")] = None,
+    mesh_up: Annotated[str, typer.Option(help="Mesh sequence axis pointing up (+x, -x, +y, -y, +z, -z).")] = "+z",
+    mesh_back: Annotated[str, typer.Option(help="Mesh sequence axis the back faces.")] = "-y",
+    mesh_scale: Annotated[float, typer.Option(help="Mesh sequence units to metres (0.001 for mm).")] = 1.0,
     stats: Annotated[bool, typer.Option("--stats", help="Print the visibility table.")] = False,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace an existing capture.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
@@ -61,6 +68,8 @@ def synth(
                             video_codec=codec,  # type: ignore[arg-type]
                             image_format=image_format,  # type: ignore[arg-type]
                             motion_blur=motion_blur, exposure_ms=exposure_ms, noise=not no_noise,
+                            body=body, body_build=body_build, furrow_mm=furrow_mm, mesh_sequence=mesh_sequence,
+                            mesh_up=mesh_up, mesh_back=mesh_back, mesh_scale=mesh_scale,
                             overwrite=overwrite, progress=lambda done, total: update(done, 0, total))
     typer.echo(f"wrote {info.n_frames} frames x {len(info.camera_names)} cameras "
                f"({info.image_size_px[0]}x{info.image_size_px[1]}) to {info.session_dir}; "

@@ -29,7 +29,8 @@ from spinemocap.io.ground_truth import (
 )
 from spinemocap.io.layout_file import layout_to_json, resolve_layout
 from spinemocap.layout import TapeLayout
-from spinemocap.synth.body import BackSurface, BodyShape, SpinePose, TorsoMesh
+from spinemocap.synth.bodies import SceneBody, make_body
+from spinemocap.synth.body import SpinePose
 from spinemocap.synth.colours import parse_colour
 from spinemocap.synth.imaging import DistortionMap, to_sensor
 from spinemocap.synth.motion import MOTIONS, motion_poses
@@ -42,7 +43,7 @@ from spinemocap.synth.presets import (
     rig_preset,
 )
 from spinemocap.synth.render import HOLE_BASE, ID_TAPE, SceneRenderer
-from spinemocap.synth.tape import TapeModel, rest_pose
+from spinemocap.synth.tape import BodySurface, TapeModel
 
 FloatArray = NDArray[np.float64]
 ProgressFn = Callable[[int, int], None]
@@ -76,10 +77,9 @@ class CaptureInfo:
     rig: Rig
 
 
-def _scene(shape: BodyShape, pose: SpinePose, mesh: TorsoMesh, tape: TapeModel
-           ) -> tuple[BackSurface, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
-    surface = BackSurface(shape, pose)
-    bv, bn = mesh.evaluate(surface)
+def _scene(body: SceneBody, pose: SpinePose, t_s: float, tape: TapeModel
+           ) -> tuple[BodySurface, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    surface, bv, bn = body.frame(pose, t_s)
     tv, tn = tape.vertices(surface)
     hv, hn = tape.holes(surface)
     return surface, bv, bn, tv, tn, hv, hn
@@ -172,6 +172,13 @@ def make_capture(
     exposure_ms: float | None = None,
     noise: bool = True,
     tape_start_m: float = TAPE_START_M,
+    body: str = "procedural",
+    body_build: str = "average",
+    furrow_mm: float | None = None,
+    mesh_sequence: str | Path | None = None,
+    mesh_up: str = "+z",
+    mesh_back: str = "-y",
+    mesh_scale: float = 1.0,
     overwrite: bool = False,
     progress: ProgressFn | None = None,
 ) -> CaptureInfo:
@@ -200,6 +207,15 @@ def make_capture(
         Average ``blur_samples`` renders over the exposure (``exposure_ms``, default the preset's 1 ms).
     noise : bool
         Add read and shot noise before quantisation.
+    body : {"procedural", "anny"}
+        The fast generalised-cylinder torso, or the ``anny`` body model (needs ``anny``).
+    body_build : {"slim", "average", "broad", "obese"}
+    furrow_mm : float, optional
+        Procedural body: give the back a relief (furrow of this straight-edge depth, paraspinal
+        muscles, scapulae, iliac crests, skin folds); default a smooth torso.
+    mesh_sequence : path, optional
+        Film a user's mesh sequence instead (folder of OBJ/PLY, or .npz; one capture frame per
+        mesh frame); ``mesh_up``/``mesh_back``/``mesh_scale`` map its axes to the world.
     progress : callable(done, total), optional
         Called after every frame.
 
@@ -229,13 +245,18 @@ def make_capture(
     out = Path(out_dir)
     _prepare_out(out, overwrite)
 
-    shape = BodyShape.from_seed(seed)
+    scene_body = make_body(body, seed=seed, build=body_build, furrow_mm=furrow_mm, mesh_sequence=mesh_sequence,
+                           mesh_up=mesh_up, mesh_back=mesh_back, mesh_scale=mesh_scale, rate_hz=rp.rate_hz,
+                           n_frames=n_frames, rings=rp.body_rings, columns=rp.body_columns)
+    shape = scene_body.shape
+    rest_surface = scene_body.rest_surface()
     try:
-        tape = TapeModel.build(shape, tape_layout, start_m=tape_start_m, step_mm=rp.tape_step_mm)
+        tape = TapeModel.build(rest_surface, tape_layout, start_m=tape_start_m, step_mm=rp.tape_step_mm)
     except ValueError as exc:
         raise UsageError(f"the tape does not fit on the back: {exc}") from None
-    mesh = TorsoMesh.build(rp.body_rings, rp.body_columns)
-    rest_holes, _ = tape.holes(BackSurface(shape, rest_pose(shape)))
+    rest_holes, _ = tape.holes(rest_surface)
+    if not np.isfinite(rest_holes).all():
+        raise UsageError("the tape runs off the body's back chart (try a smaller tape_start_m or fewer rows)")
     target = rest_holes.mean(axis=0)
     rig = build_rig(rp, target, seed=seed)
     maps = [DistortionMap.for_camera(cam) for cam in rig]
@@ -271,7 +292,7 @@ def make_capture(
     dots = np.empty((n_frames, n_dots, 3))
     normals = np.empty((n_frames, n_dots, 3))
     unoccluded = np.zeros((n_frames, n_dots, n_cams), bool)
-    mesh_vertices = np.empty((n_frames, mesh.n_vertices, 3), np.float32)
+    mesh_vertices = np.empty((n_frames, scene_body.n_vertices, 3), np.float32)
     ball_centres = np.empty((n_frames, balls.count, 3), np.float32)
     centres_m = np.array([cam.centre_m for cam in rig])  # (C, 3)
     render_time = 0.0
@@ -287,14 +308,14 @@ def make_capture(
                 writers[c].write(np.ascontiguousarray(image[..., ::-1]))
         in_flight.clear()
 
-    with SceneRenderer(n_body_vertices=mesh.n_vertices, body_faces=mesh.faces, n_tape_vertices=len(tape.s),
+    with SceneRenderer(n_body_vertices=scene_body.n_vertices, body_faces=scene_body.faces, n_tape_vertices=len(tape.s),
                        tape_faces=tape.faces, tape_uv_mm=tape.uv_mm, hole_uv_mm=tape.hole_uv_mm,
                        hole_radius_mm=tape.hole_radius_mm, skin_rgb=skin_rgb, tape_rgb=tape_rgb,
                        ball_rgb=skin_rgb, max_balls=balls.count) as renderer, \
             ThreadPoolExecutor(max_workers=2) as pool:
         for f in range(n_frames):
             t0 = time.perf_counter()
-            surface, bv, bn, tv, tn, hv, hn = _scene(shape, frame_poses[f], mesh, tape)
+            surface, bv, bn, tv, tn, hv, hn = _scene(scene_body, frame_poses[f], float(times[f]), tape)
             dots[f], normals[f], mesh_vertices[f] = hv, hn, bv
             ball_centres[f] = frame_balls = balls.centres(times[f], surface)
             subs = [(frame_poses[f], times[f])] if n_sub == 1 else [
@@ -303,7 +324,7 @@ def make_capture(
             id_images: list[NDArray[np.uint32] | None] = [None] * n_cams
             for k, (pose, t_sub) in enumerate(subs):
                 if n_sub > 1:
-                    surface, bv, bn, tv, tn, _, _ = _scene(shape, pose, mesh, tape)
+                    surface, bv, bn, tv, tn, _, _ = _scene(scene_body, pose, float(t_sub), tape)
                     frame_balls = balls.centres(t_sub, surface)
                 renderer.set_body(bv, bn)
                 renderer.set_tape(tv, tn)
@@ -349,12 +370,15 @@ def make_capture(
                  "skin_tone": str(skin_tone), "tape_start_m": tape_start_m,
                  "dot_radius_m": tape_layout.dot_diameter_mm / 2000.0, "motion_blur": motion_blur,
                  "exposure_ms": exposure_s * 1000.0, "noise": noise, "video": video,
-                 "image_format": image_format, "tape_rgb": list(tape_rgb), "skin_rgb": list(skin_rgb)},
+                 "image_format": image_format, "tape_rgb": list(tape_rgb), "skin_rgb": list(skin_rgb),
+                 "body": scene_body.name, "body_build": body_build,
+                 "furrow_mm": -1.0 if furrow_mm is None else float(furrow_mm),
+                 "mesh_sequence": "" if mesh_sequence is None else str(mesh_sequence)},
         visibility_table={k: int(v) for k, v in zip(("0", "1", "2", "3", "4+"), table, strict=True)})
     write_ground_truth(gt_dir, meta, {
         "dots_m": dots, "normals": normals, "projected_px": projected, "visible": visible,
         "in_image": in_image, "facing": facing, "unoccluded": unoccluded, "mesh_vertices_m": mesh_vertices,
-        "mesh_faces": mesh.faces, "mesh_material_sa": np.stack([mesh.s, mesh.a], 1),
+        "mesh_faces": scene_body.faces, "mesh_material_sa": scene_body.material_sa,
         "dots_material_sa": np.stack([tape.hole_s, tape.hole_a], 1), "ball_centres_m": ball_centres,
         "ball_radii_m": balls.radius_m.astype(np.float32)})
     return CaptureInfo(session_dir=out, ground_truth_dir=gt_dir, preset=rp.name, n_frames=n_frames,
