@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -50,8 +51,8 @@ def _read_ply(path: Path) -> tuple[FloatArray, NDArray[np.int64]]:
         import trimesh
     except ImportError:
         raise UsageError(f"{path}: reading PLY needs trimesh (pip install trimesh); OBJ and .npz need nothing") from None
-    mesh = trimesh.load(path, process=False, force="mesh")
-    return np.asarray(mesh.vertices, dtype=float), np.asarray(mesh.faces, dtype=np.int64)
+    mesh: Any = trimesh.load(path, process=False, force="mesh")
+    return np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
 
 
 def _world(vertices: FloatArray, up: str, back: str, scale: float) -> FloatArray:
@@ -79,15 +80,17 @@ def load_mesh_sequence(path: str | Path, *, up: str = "+z", back: str = "-y", sc
         files = sorted(f for f in p.iterdir() if f.suffix.lower() in (".obj", ".ply"))
         if not files:
             raise UsageError(f"{p}: no .obj or .ply files")
-        frames, faces = [], None
+        frames: list[FloatArray] = []
+        first: NDArray[np.int64] | None = None
         for f in files:
             v, fc = _read_obj(f) if f.suffix.lower() == ".obj" else _read_ply(f)
-            if faces is None:
-                faces = fc
-            elif fc.shape != faces.shape or not np.array_equal(fc, faces) or len(v) != len(frames[0]):
+            if first is None:
+                first = fc
+            elif fc.shape != first.shape or not np.array_equal(fc, first) or len(v) != len(frames[0]):
                 raise UsageError(f"{f}: topology differs from {files[0].name} (all frames need the same faces)")
             frames.append(v)
-        assert faces is not None
+        assert first is not None
+        faces = first
         verts = np.stack(frames)
     else:
         raise UsageError(f"{p}: not a folder of OBJ/PLY files nor an .npz file")

@@ -39,10 +39,17 @@ BODIES = ("procedural", "anny")
 class SceneBody(Protocol):
     """A body to render: fixed topology, a rest surface for laying the tape, per-instant frames."""
 
-    name: str
-    shape: BodyShape
-    faces: NDArray[np.int32]
-    material_sa: FloatArray
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def shape(self) -> BodyShape: ...
+
+    @property
+    def faces(self) -> NDArray[np.int32]: ...
+
+    @property
+    def material_sa(self) -> FloatArray: ...
 
     @property
     def n_vertices(self) -> int: ...

@@ -69,7 +69,7 @@ class BodyShape:
     half_depth_m: FloatArray
     boxiness: float
     lordosis_rad: float
-    relief: BackRelief = BackRelief()
+    relief: BackRelief = field(default_factory=BackRelief)
     _width: PchipInterpolator = field(init=False, repr=False)
     _depth: PchipInterpolator = field(init=False, repr=False)
     _furrow: PchipInterpolator = field(init=False, repr=False)

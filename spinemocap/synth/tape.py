@@ -33,8 +33,11 @@ _A_GRID = np.linspace(-np.pi / 2, np.pi / 2, 2049)
 class BodySurface(Protocol):
     """What the tape needs of a body at one instant."""
 
-    a_limit: float
-    length_m: float
+    @property
+    def a_limit(self) -> float: ...
+
+    @property
+    def length_m(self) -> float: ...
 
     def points(self, s: FloatArray, a: FloatArray) -> FloatArray: ...
 
