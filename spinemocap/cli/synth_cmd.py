@@ -66,6 +66,13 @@ def synth(
     skin_slide_mm: Annotated[float, typer.Option(help="Skin sliding amplitude (mm).")] = 0.0,
     noise_scale: Annotated[float, typer.Option(help="Sensor noise multiplier.")] = 1.0,
     no_noise: Annotated[bool, typer.Option("--no-noise", help="No sensor noise.")] = False,
+    body: Annotated[str, typer.Option(help="procedural (fast torso) or anny (body model; pip install 'spinemocap[body]').")] = "procedural",
+    body_build: Annotated[str, typer.Option(help="Body build: slim, average, broad or obese.")] = "average",
+    furrow_mm: Annotated[float | None, typer.Option(help="Procedural body: spinal furrow depth (mm) with muscles, scapulae, iliac crests; default smooth.")] = None,
+    mesh_sequence: Annotated[Path | None, typer.Option(help="Film a mesh sequence: folder of OBJ/PLY (one topology) or .npz (vertices, faces).")] = None,
+    mesh_up: Annotated[str, typer.Option(help="Mesh sequence axis pointing up (+x, -x, +y, -y, +z, -z).")] = "+z",
+    mesh_back: Annotated[str, typer.Option(help="Mesh sequence axis the back faces.")] = "-y",
+    mesh_scale: Annotated[float, typer.Option(help="Mesh sequence units to metres (0.001 for mm).")] = 1.0,
     stats: Annotated[bool, typer.Option("--stats", help="Print the visibility table.")] = False,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace an existing capture.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
@@ -85,6 +92,8 @@ def synth(
                             video_codec=codec,  # type: ignore[arg-type]
                             image_format=image_format,  # type: ignore[arg-type]
                             motion_blur=motion_blur, exposure_ms=exposure_ms, noise=not no_noise,
+                            body=body, body_build=body_build, furrow_mm=furrow_mm, mesh_sequence=mesh_sequence,
+                            mesh_up=mesh_up, mesh_back=mesh_back, mesh_scale=mesh_scale,
                             overwrite=overwrite, progress=lambda done, total: update(done, 0, total),
                             jpeg_quality=jpeg_quality, video_bitrate_mbps=bitrate_mbps, tape_pattern=tape_pattern,
                             pattern_colour=pattern_colour, tape_finish_name=tape_finish, background=background,

@@ -30,7 +30,8 @@ from spinemocap.io.ground_truth import (
 )
 from spinemocap.io.layout_file import layout_to_json, resolve_layout
 from spinemocap.layout import TapeLayout
-from spinemocap.synth.body import BackSurface, BodyShape, SpinePose, TorsoMesh
+from spinemocap.synth.bodies import SceneBody, make_body
+from spinemocap.synth.body import SpinePose
 from spinemocap.synth.cameras import (
     camera_time_offsets_s,
     exposure_schedule,
@@ -52,7 +53,7 @@ from spinemocap.synth.presets import (
 from spinemocap.synth.render import HOLE_BASE, ID_TAPE, LIGHTING_PRESETS, SceneRenderer
 from spinemocap.synth.scenery import build_scenery
 from spinemocap.synth.skin import SkinMotion
-from spinemocap.synth.tape import TapeModel, rest_pose
+from spinemocap.synth.tape import BodySurface, TapeModel
 
 FloatArray = NDArray[np.float64]
 ProgressFn = Callable[[int, int], None]
@@ -91,10 +92,9 @@ class CaptureInfo:
     camera_time_offsets_s: NDArray[np.float64] | None = None
 
 
-def _scene(shape: BodyShape, pose: SpinePose, mesh: TorsoMesh, tape: TapeModel
-           ) -> tuple[BackSurface, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
-    surface = BackSurface(shape, pose)
-    bv, bn = mesh.evaluate(surface)
+def _scene(body: SceneBody, pose: SpinePose, t_s: float, tape: TapeModel
+           ) -> tuple[BodySurface, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    surface, bv, bn = body.frame(pose, t_s)
     tv, tn = tape.vertices(surface)
     hv, hn = tape.holes(surface)
     return surface, bv, bn, tv, tn, hv, hn
@@ -204,6 +204,13 @@ def make_capture(
     skin_slide_mm: float = 0.0,
     max_blur_samples: int = 64,
     start_s: float = 0.0,
+    body: str = "procedural",
+    body_build: str = "average",
+    furrow_mm: float | None = None,
+    mesh_sequence: str | Path | None = None,
+    mesh_up: str = "+z",
+    mesh_back: str = "-y",
+    mesh_scale: float = 1.0,
 ) -> CaptureInfo:
     """Render a synthetic capture into ``out_dir`` as a session folder (docs/data_model.md#session-folder) plus ground truth.
 
@@ -234,6 +241,15 @@ def make_capture(
         of them (see :mod:`spinemocap.synth.cameras`).
     noise : bool
         Add read and shot noise before quantisation; ``noise_scale`` multiplies its standard deviation.
+    body : {"procedural", "anny"}
+        The fast generalised-cylinder torso, or the ``anny`` body model (needs ``anny``).
+    body_build : {"slim", "average", "broad", "obese"}
+    furrow_mm : float, optional
+        Procedural body: give the back a relief (furrow of this straight-edge depth, paraspinal
+        muscles, scapulae, iliac crests, skin folds); default a smooth torso.
+    mesh_sequence : path, optional
+        Film a user's mesh sequence instead (folder of OBJ/PLY, or .npz; one capture frame per
+        mesh frame); ``mesh_up``/``mesh_back``/``mesh_scale`` map its axes to the world.
     progress : callable(done, total), optional
         Called after every frame.
     tape_pattern, pattern_colour : {"plain", "stripes", "camo"} and its second colour
@@ -295,13 +311,18 @@ def make_capture(
     out = Path(out_dir)
     _prepare_out(out, overwrite)
 
-    shape = BodyShape.from_seed(seed)
+    scene_body = make_body(body, seed=seed, build=body_build, furrow_mm=furrow_mm, mesh_sequence=mesh_sequence,
+                           mesh_up=mesh_up, mesh_back=mesh_back, mesh_scale=mesh_scale, rate_hz=rp.rate_hz,
+                           n_frames=n_frames, rings=rp.body_rings, columns=rp.body_columns)
+    shape = scene_body.shape
+    rest_surface = scene_body.rest_surface()
     try:
-        tape = TapeModel.build(shape, tape_layout, start_m=tape_start_m, step_mm=rp.tape_step_mm)
+        tape = TapeModel.build(rest_surface, tape_layout, start_m=tape_start_m, step_mm=rp.tape_step_mm)
     except ValueError as exc:
         raise UsageError(f"the tape does not fit on the back: {exc}") from None
-    mesh = TorsoMesh.build(rp.body_rings, rp.body_columns)
-    rest_holes, _ = tape.holes(BackSurface(shape, rest_pose(shape)))
+    rest_holes, _ = tape.holes(rest_surface)
+    if not np.isfinite(rest_holes).all():
+        raise UsageError("the tape runs off the body's back chart (try a smaller tape_start_m or fewer rows)")
     target = rest_holes.mean(axis=0)
     rig = build_rig(rp, target, seed=seed)
     maps = [DistortionMap.for_camera(cam) for cam in rig]
@@ -324,7 +345,7 @@ def make_capture(
         return motion_poses(motion, np.array([t_s]), shape, seed=seed)[0]
 
     def holes_at(t_s: float) -> FloatArray:
-        return skin.tape_at(tape, t_s).holes(BackSurface(shape, pose_at(t_s)))[0]
+        return skin.tape_at(tape, t_s).holes(scene_body.frame(pose_at(t_s), t_s)[0])[0]
 
     gt_dir = out / GT_DIRNAME
     write_text_atomic(gt_dir / LAYOUT_NAME, layout_to_json(tape_layout))
@@ -338,7 +359,7 @@ def make_capture(
         if video_codec == "MJPG":  # OpenCV's own MJPEG writer honours the quality
             backend, params = cv2.CAP_OPENCV_MJPEG, [cv2.VIDEOWRITER_PROP_QUALITY, jpeg_quality]
         elif video_bitrate_mbps is not None:
-            params = [cv2.VIDEOWRITER_PROP_BITRATE, int(round(video_bitrate_mbps * 1000))]
+            params = [cv2.VIDEOWRITER_PROP_BITRATE, round(video_bitrate_mbps * 1000)]
         for cam in rig:
             writer = cv2.VideoWriter(str(out / "videos" / f"{cam.name}{suffix}"), backend,
                                      cv2.VideoWriter.fourcc(*video_codec), rp.rate_hz, cam.size_px, params)
@@ -353,7 +374,7 @@ def make_capture(
     blur_px = np.zeros((n_frames, n_dots, n_cams_))
     n_renders = np.zeros((n_frames, n_cams_), np.int32)
     unoccluded = np.zeros((n_frames, n_dots, n_cams_), bool)
-    mesh_vertices = np.empty((n_frames, mesh.n_vertices, 3), np.float32)
+    mesh_vertices = np.empty((n_frames, scene_body.n_vertices, 3), np.float32)
     ball_centres = np.empty((n_frames, balls.count, 3), np.float32)
     centres_m = np.array([cam.centre_m for cam in rig])  # (C, 3)
     render_time = 0.0
@@ -369,7 +390,7 @@ def make_capture(
                 writers[c].write(np.ascontiguousarray(image[..., ::-1]))
         in_flight.clear()
 
-    with SceneRenderer(n_body_vertices=mesh.n_vertices, body_faces=mesh.faces, n_tape_vertices=len(tape.s),
+    with SceneRenderer(n_body_vertices=scene_body.n_vertices, body_faces=scene_body.faces, n_tape_vertices=len(tape.s),
                        tape_faces=tape.faces, tape_uv_mm=tape.uv_mm, hole_uv_mm=tape.hole_uv_mm,
                        hole_radius_mm=tape.hole_radius_mm, skin_rgb=skin_rgb, tape_rgb=tape_rgb,
                        ball_rgb=skin_rgb, max_balls=balls.count, lighting=LIGHTING_PRESETS[lighting],
@@ -379,7 +400,7 @@ def make_capture(
         for f in range(n_frames):
             t0 = time.perf_counter()
             frame_tape = skin.tape_at(tape, times[f])
-            surface_f, bv, _, _, _, hv, hn = _scene(shape, pose_at(times[f]), mesh, frame_tape)
+            surface_f, bv, _, _, _, hv, hn = _scene(scene_body, pose_at(times[f]), float(times[f]), frame_tape)
             dots[f], normals[f], mesh_vertices[f] = hv, hn, bv
             ball_centres[f] = balls.centres(times[f], surface_f)
             dots_sa[f] = np.stack([frame_tape.hole_s, frame_tape.hole_a], 1)
@@ -403,7 +424,7 @@ def make_capture(
             colour_acc: list[NDArray[np.float32] | None] = [None] * n_cams_
             id_images: list[NDArray[np.uint32] | None] = [None] * n_cams_
             for t_sub in sorted(wanted):
-                surface, sbv, sbn, stv, stn, shv, _ = _scene(shape, pose_at(t_sub), mesh, skin.tape_at(tape, t_sub))
+                surface, sbv, sbn, stv, stn, shv, _ = _scene(scene_body, pose_at(t_sub), float(t_sub), skin.tape_at(tape, t_sub))
                 frame_balls = balls.centres(t_sub, surface)
                 renderer.set_body(sbv, sbn)
                 renderer.set_tape(stv, stn)
@@ -486,12 +507,15 @@ def make_capture(
                  "calibration_error_achieved_px": [float(v) for v in achieved_px],
                  "calibration_triangulation_residual_px": residual_px,
                  "tape_stretch": tape_stretch, "skin_slide_mm": skin_slide_mm, "start_s": start_s,
-                 "camera_time_offsets_ms": [float(v) * 1000.0 for v in cam_offsets]},
+                 "camera_time_offsets_ms": [float(v) * 1000.0 for v in cam_offsets],
+                 "body": scene_body.name, "body_build": body_build,
+                 "furrow_mm": -1.0 if furrow_mm is None else float(furrow_mm),
+                 "mesh_sequence": "" if mesh_sequence is None else str(mesh_sequence)},
         visibility_table={k: int(v) for k, v in zip(("0", "1", "2", "3", "4+"), table, strict=True)})
     write_ground_truth(gt_dir, meta, {
         "dots_m": dots, "normals": normals, "projected_px": projected, "visible": visible,
         "in_image": in_image, "facing": facing, "unoccluded": unoccluded, "mesh_vertices_m": mesh_vertices,
-        "mesh_faces": mesh.faces, "mesh_material_sa": np.stack([mesh.s, mesh.a], 1),
+        "mesh_faces": scene_body.faces, "mesh_material_sa": scene_body.material_sa,
         "dots_material_sa": np.stack([tape.hole_s, tape.hole_a], 1), "ball_centres_m": ball_centres,
         "ball_radii_m": balls.radius_m.astype(np.float32), "dots_material_sa_t": dots_sa,
         "camera_time_offsets_s": cam_offsets, "blur_px": blur_px, "renders_per_image": n_renders})
