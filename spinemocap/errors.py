@@ -17,6 +17,8 @@ error                   exit code  raised for
 ``RenderError``         10         no OpenGL/EGL context for synthetic captures
 ``TrackFileError``      11         track files and ground-truth files
 ``ExportError``         12         exporters (C3D, TRC, OpenSim)
+``OutputError``         13         output paths that cannot be written (checked before work)
+``Interrupted``         130        Ctrl-C (SIGINT); a track run can be resumed
 ======================  =========  =====================================================
 """
 
@@ -80,6 +82,24 @@ class ExportError(SpinemocapError):
     exit_code = 12
 
 
+class OutputError(SpinemocapError):
+    """An output path that cannot be written: a folder where a file goes, under a file, read-only, …"""
+
+    exit_code = 13
+
+
+class Interrupted(SpinemocapError):
+    """The user pressed Ctrl-C; the message says what was kept and how to go on."""
+
+    exit_code = 130
+
+
+class UserInterrupt(BaseException):
+    """Ctrl-C as the CLI raises it (its SIGINT handler): a ``BaseException`` that is not a
+    ``KeyboardInterrupt``, so no ``except Exception`` swallows it and click does not turn it into
+    "Aborted!" with exit code 1. :func:`spinemocap.cli.main.run` maps it to :class:`Interrupted`."""
+
+
 EXIT_CODES: dict[str, int] = {
     cls.__name__: cls.exit_code
     for cls in (
@@ -94,5 +114,7 @@ EXIT_CODES: dict[str, int] = {
         RenderError,
         TrackFileError,
         ExportError,
+        OutputError,
+        Interrupted,
     )
 }
