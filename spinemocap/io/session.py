@@ -47,7 +47,10 @@ def _frame_number(path: Path) -> int | None:
 class _ImageFolder:
     def __init__(self, folder: Path) -> None:
         self.folder = folder
-        files = [p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file()]
+        try:
+            files = [p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file()]
+        except OSError as exc:
+            raise SessionError(f"cannot list the camera folder: {exc.strerror or exc}", path=folder) from None
         numbered = [(n, p) for p in files if (n := _frame_number(p)) is not None]
         if len(numbered) != len(files):
             bad = next(p for p in files if _frame_number(p) is None)
@@ -65,15 +68,27 @@ class _ImageFolder:
 
     def read(self, index: int) -> Image:
         path = self.files[index]
-        data = np.fromfile(path, dtype=np.uint8)
+        try:
+            data = np.fromfile(path, dtype=np.uint8)
+        except OSError as exc:  # permission, vanished file, I/O error: this frame fails, the run goes on
+            raise FrameReadError(f"cannot read image: {exc.strerror or exc}", path=path) from None
         image = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
         if image is None:
             raise FrameReadError("cannot decode image", path=path)
         return np.ascontiguousarray(image[:, :, ::-1])
 
     def size_px(self) -> tuple[int, int]:
-        image = self.read(0)
-        return image.shape[1], image.shape[0]
+        """The size of the first image that can be read (an unreadable frame fails only itself)."""
+        first: FrameReadError | None = None
+        for index in range(self.n_frames):
+            try:
+                image = self.read(index)
+            except FrameReadError as error:
+                first = first or error
+                continue
+            return image.shape[1], image.shape[0]
+        raise SessionError(f"no image of this camera can be read ({first.message if first else 'none'})",
+                           path=self.folder)
 
     def close(self) -> None:
         return None
