@@ -33,7 +33,7 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
 from spinemocap.errors import InputError
-from spinemocap.io._files import load_npz_with_meta, read_bytes_limited
+from spinemocap.io._files import NpzReader, array_bytes_bound, float_array, integer_array, read_bytes_limited
 from spinemocap.io.atomic import atomic_path
 from spinemocap.types import Dots2D, FrameDetections
 
@@ -166,34 +166,50 @@ def write_detections(path: str | Path, detections: Detections) -> Path:
     return Path(path)
 
 
-_ARRAYS: dict[str, tuple[int, Any]] = {"frames": (1, np.int64), "counts": (2, np.int64), "centres_px": (2, np.float64),
-                                       "diameter_px": (1, np.float64), "score": (1, np.float64)}
+MAX_DETECTION_FRAMES = 10_000_000
 
 
 def read_detections(path: str | Path) -> Detections:
-    """Read and validate a detections file; problems raise :class:`InputError` naming the file."""
+    """Read and validate a detections file; problems raise :class:`InputError` naming the file.
+
+    Only the known entries are decompressed, each bounded by the size its shape allows.
+    """
     path = Path(path)
     raw = read_bytes_limited(path, max_bytes=MAX_DETECTIONS_BYTES, error=InputError, kind="detections file")
-    meta, entries = load_npz_with_meta(raw, DetectionsMeta, path=path, error=InputError, kind="detections file")
-    arrays: dict[str, Any] = {}
-    for name, (ndim, dtype) in _ARRAYS.items():
-        if name not in entries or entries[name].ndim != ndim:
+    archive = NpzReader(raw, path=path, error=InputError, kind="detections file")
+    meta = archive.meta(DetectionsMeta, max_bytes=100_000_000)
+    c = len(meta.camera_names)
+
+    def load(name: str, ndim: int, max_bytes: int) -> np.ndarray:
+        array = archive.array(name, max_bytes=max_bytes)
+        if array.ndim != ndim:
             raise InputError(f"missing or malformed array {name!r}", path=path)
-        arrays[name] = entries[name].astype(dtype, copy=False)
-    t, c = len(arrays["frames"]), len(meta.camera_names)
-    n = int(arrays["counts"].sum()) if arrays["counts"].size else 0
-    if arrays["counts"].shape != (t, c) or (arrays["counts"] < 0).any():
+        return array
+
+    frames = integer_array(load("frames", 1, array_bytes_bound((MAX_DETECTION_FRAMES,))), "frames", path=path,
+                           error=InputError, dtype=np.int64, low=0)
+    t = len(frames)
+    counts = integer_array(load("counts", 2, array_bytes_bound((t, c))), "counts", path=path, error=InputError,
+                           dtype=np.int64, low=0, high=2**31)
+    if counts.shape != (t, c):
         raise InputError(f"array 'counts' must have shape ({t}, {c}) with non-negative entries", path=path)
+    n = int(counts.sum()) if counts.size else 0
+    arrays: dict[str, Any] = {"frames": frames, "counts": counts}
     for name, want in (("centres_px", (n, 2)), ("diameter_px", (n,)), ("score", (n,))):
-        if arrays[name].shape != want:
-            raise InputError(f"array {name!r} has shape {arrays[name].shape}, expected {want}", path=path)
+        array = load(name, len(want), array_bytes_bound(want))
+        if array.shape != want:
+            raise InputError(f"array {name!r} has shape {array.shape}, expected {want}", path=path)
+        arrays[name] = float_array(array, name, path=path, error=InputError)
     if meta.has_masks:
-        png, offsets = entries.get("mask_png"), entries.get("mask_offsets")
-        if png is None or offsets is None or offsets.shape != (t * c + 1,) or png.ndim != 1:
+        if not (archive.has("mask_png") and archive.has("mask_offsets")):
             raise InputError("meta.has_masks is true but mask_png/mask_offsets are missing or malformed", path=path)
-        offsets = offsets.astype(np.int64, copy=False)
+        png = archive.array("mask_png", max_bytes=4 * len(raw) + array_bytes_bound((0,)))
+        offsets = archive.array("mask_offsets", max_bytes=array_bytes_bound((t * c + 1,)))
+        if offsets.shape != (t * c + 1,) or png.ndim != 1:
+            raise InputError("meta.has_masks is true but mask_png/mask_offsets are missing or malformed", path=path)
+        offsets = integer_array(offsets, "mask_offsets", path=path, error=InputError, dtype=np.int64)
         if offsets[0] != 0 or offsets[-1] != len(png) or (np.diff(offsets) < 0).any():
             raise InputError("mask_offsets do not index mask_png", path=path)
-        arrays["mask_png"] = png.astype(np.uint8, copy=False)
+        arrays["mask_png"] = integer_array(png, "mask_png", path=path, error=InputError, dtype=np.uint8)
         arrays["mask_offsets"] = offsets
     return Detections(meta=meta, **arrays)

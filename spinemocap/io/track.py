@@ -32,7 +32,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from spinemocap.errors import TrackFileError
 from spinemocap.geometry import Rig
-from spinemocap.io._files import load_npz_with_meta, read_bytes_limited
+from spinemocap.io._files import NpzReader, array_bytes_bound, float_array, integer_array, read_bytes_limited
 from spinemocap.io.anipose_toml import rig_from_toml
 from spinemocap.io.atomic import atomic_path
 from spinemocap.io.layout_file import layout_from_json_text, layout_to_json
@@ -56,12 +56,12 @@ class FrameRecord(BaseModel):
 class TrackMeta(BaseModel):
     """Metadata of a spinemocap track file (the ``meta`` entry of the archive)."""
 
-    model_config = ConfigDict(extra="forbid", title="spinemocap track metadata")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, title="spinemocap track metadata")
     format: Literal["spinemocap-track"] = FORMAT_NAME
     version: int = Field(FORMAT_VERSION, ge=1, le=FORMAT_VERSION)
     spinemocap_version: str
     session: str = Field(description="the session folder tracked")
-    rate_hz: float = Field(gt=0, description="camera frame rate")
+    rate_hz: float = Field(gt=0, le=1e6, description="camera frame rate")
     up_axis: str = Field(default="z", pattern=r"^-?[xyz]$")
     labels: list[str]
     layout_json: str = Field(description="the layout, as a layout JSON document")
@@ -137,28 +137,54 @@ def write_track(path: str | Path, track: Track) -> Path:
     return Path(path)
 
 
-_ARRAYS = {"frames": (1, np.int64), "positions_m": (3, np.float64), "status": (2, np.int8),
-           "n_cams": (2, np.int16), "residual_px": (2, np.float64), "residual_mm": (2, np.float64)}
+MAX_META_BYTES = 1_000_000_000
+"""Largest ``meta`` entry read (per-frame records of ~10⁶ frames)."""
+_FLOAT_ARRAYS = ("positions_m", "residual_px", "residual_mm")
 
 
 def read_track(path: str | Path) -> Track:
-    """Read and validate a track file; any problem is a :class:`TrackFileError` naming the file."""
+    """Read and validate a track file; any problem is a :class:`TrackFileError` naming the file.
+
+    Only the known entries are decompressed, each bounded by the size its shape allows; values are
+    checked (frames increasing whole numbers matching the per-frame records, status codes of
+    :class:`~spinemocap.types.DotStatus`, camera counts ≥ 0, no infinite coordinates, a finite
+    frame rate, a layout whose labels are the track's).
+    """
+    from spinemocap.errors import LayoutError
+    from spinemocap.types import DotStatus
+
     path = Path(path)
     raw = read_bytes_limited(path, max_bytes=MAX_TRACK_BYTES, error=TrackFileError, kind="track")
-    meta, entries = load_npz_with_meta(raw, TrackMeta, path=path, error=TrackFileError, kind="track")
-    arrays: dict[str, np.ndarray] = {}
-    for name, (ndim, dtype) in _ARRAYS.items():
-        if name not in entries:
-            raise TrackFileError(f"missing array {name!r}", path=path)
-        if entries[name].ndim != ndim:
-            raise TrackFileError(f"array {name!r} has {entries[name].ndim} dimensions, expected {ndim}", path=path)
-        arrays[name] = entries[name].astype(dtype, copy=False)
-    t = len(arrays["frames"])
-    d = len(meta.labels)
-    for name, want in (("positions_m", (t, d, 3)), ("status", (t, d)), ("n_cams", (t, d)), ("residual_px", (t, d)),
-                        ("residual_mm", (t, d))):
-        if arrays[name].shape != want:
-            raise TrackFileError(f"array {name!r} has shape {arrays[name].shape}, expected {want}", path=path)
-    if len(meta.frames) != t:
-        raise TrackFileError(f"meta lists {len(meta.frames)} frames, arrays have {t}", path=path)
+    archive = NpzReader(raw, path=path, error=TrackFileError, kind="track")
+    meta = archive.meta(TrackMeta, max_bytes=MAX_META_BYTES)
+    t, d = len(meta.frames), len(meta.labels)
+    shapes = {"frames": (t,), "positions_m": (t, d, 3), "status": (t, d), "n_cams": (t, d), "residual_px": (t, d),
+              "residual_mm": (t, d)}
+    loaded: dict[str, np.ndarray] = {}
+    for name, want in shapes.items():
+        array = archive.array(name, max_bytes=array_bytes_bound(want))
+        if array.shape != want:
+            raise TrackFileError(f"array {name!r} has shape {array.shape}, expected {want} (from meta: {t} frames, "
+                                 f"{d} labels)", path=path)
+        loaded[name] = array
+    frames = integer_array(loaded["frames"], "frames", path=path, error=TrackFileError, dtype=np.int64, low=0)
+    if t > 1 and (np.diff(frames) <= 0).any():
+        raise TrackFileError("array 'frames' must be strictly increasing", path=path)
+    if [r.frame for r in meta.frames] != frames.tolist():
+        raise TrackFileError("meta.frames do not list the frames of array 'frames'", path=path)
+    arrays: dict[str, np.ndarray] = {
+        "frames": frames,
+        "status": integer_array(loaded["status"], "status", path=path, error=TrackFileError, dtype=np.int8, low=0,
+                                high=len(DotStatus) - 1),
+        "n_cams": integer_array(loaded["n_cams"], "n_cams", path=path, error=TrackFileError, dtype=np.int16, low=0),
+    }
+    for name in _FLOAT_ARRAYS:
+        arrays[name] = float_array(loaded[name], name, path=path, error=TrackFileError,
+                                   non_negative=name != "positions_m")
+    try:
+        layout = layout_from_json_text(meta.layout_json, source="meta.layout_json")
+    except LayoutError as exc:
+        raise TrackFileError(str(exc), path=path) from None
+    if list(layout.labels) != meta.labels:
+        raise TrackFileError("meta.labels differ from the labels of meta.layout_json", path=path)
     return Track(meta=meta, **arrays)
