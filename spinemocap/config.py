@@ -28,6 +28,8 @@ from spinemocap.errors import ConfigError
 from spinemocap.io._files import read_text_limited, validation_message
 
 MAX_CONFIG_BYTES = 1_000_000
+MAX_RATE_HZ = 1e6
+"""Largest frame rate accepted anywhere (option, config, calibration metadata, track file)."""
 
 
 class FrameRange(BaseModel):
@@ -65,16 +67,17 @@ class FrameRange(BaseModel):
 
 
 class FilterConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     kind: Literal["butterworth"] = "butterworth"
-    cutoff_hz: float = Field(gt=0)
-    order: int = Field(4, ge=1, le=8)
+    cutoff_hz: float = Field(gt=0, description="−3 dB cut-off; must stay below the Nyquist frequency (checked "
+                             "against the session's frame rate before any frame is tracked)")
+    order: int = Field(4, ge=2, le=8, multiple_of=2, description="order of the combined zero-lag filter (even)")
 
 
 class TrackConfig(BaseModel):
     """Every option of ``spinemocap track``."""
 
-    model_config = ConfigDict(extra="forbid", title="spinemocap track configuration")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, title="spinemocap track configuration")
     layout: str = Field("kinesio-5cm", description="layout plugin name or layout JSON file")
     rows: int | None = Field(None, ge=2, le=999, description="row count for named layouts")
     tape_detector: str = "classical"
@@ -94,7 +97,7 @@ class TrackConfig(BaseModel):
     cameras: list[str] | None = Field(None, description="subset of calibrated cameras (default: all)")
     trim: bool = Field(False, description="trim cameras to the shortest frame count instead of failing")
     translation_unit: Literal["m", "mm"] = "m"
-    fps: float | None = Field(None, gt=0, description="frame rate when the session does not state one")
+    fps: float | None = Field(None, gt=0, le=MAX_RATE_HZ, description="frame rate when the session does not state one")
     up_axis: str = Field("z", pattern=r"^-?[xyz]$")
     temporal: bool = Field(True, description="warm start from the previous frame; per-frame mode when false")
     chunk_frames: int = Field(50, ge=1, le=100_000,
@@ -104,6 +107,18 @@ class TrackConfig(BaseModel):
     jobs: int = Field(1, ge=1, le=512)
     executor: Literal["local", "dask"] = "local"
     scheduler: str | None = Field(None, description="Dask scheduler address for executor = dask")
+
+    @model_validator(mode="after")
+    def _distinct_cameras(self) -> TrackConfig:
+        if self.cameras is not None:
+            if not self.cameras:
+                raise ValueError("cameras: give at least one camera name")
+            seen: set[str] = set()
+            for name in self.cameras:
+                if name in seen:
+                    raise ValueError(f"cameras: {name!r} is named twice")
+                seen.add(name)
+        return self
 
 
 def load_config_text(text: str, *, source: str = "<config>") -> dict[str, Any]:
