@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import shutil
+import threading
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
@@ -19,9 +21,12 @@ from typing import Any
 import numpy as np
 
 from spinemocap.config import TrackConfig
-from spinemocap.errors import ConfigError, SessionError
+from spinemocap.errors import ConfigError, Interrupted, OutputError, SessionError, UserInterrupt
 from spinemocap.geometry import Rig
-from spinemocap.io.atomic import write_atomic, write_text_atomic
+from spinemocap.io._files import NpzReader, array_bytes_bound, float_array, integer_array
+from spinemocap.io.atomic import fsync_path, write_atomic, write_text_atomic
+from spinemocap.io.outputs import check_output_file
+from spinemocap.io.lock import output_lock
 from spinemocap.io.layout_file import layout_to_json, resolve_layout
 from spinemocap.io.session import open_session_for
 from spinemocap.io.track import FrameRecord, Track, make_meta, write_track
@@ -64,32 +69,89 @@ def _work_config(config: TrackConfig) -> dict[str, Any]:
     return config.model_dump(exclude={"jobs", "executor", "scheduler"}, mode="json")
 
 
-def _save_chunk(path: Path, chunk: ChunkResult) -> None:
+def _save_chunk(path: Path, chunk: ChunkResult, fingerprint: str) -> None:
+    """Save a finished chunk durably (fsynced, renamed into place), tied to the run's fingerprint."""
     records = np.frombuffer(json.dumps(list(chunk.records)).encode(), dtype=np.uint8)
+    stamp = np.frombuffer(fingerprint.encode("ascii"), dtype=np.uint8)
 
     def write(tmp: Path) -> None:
         with open(tmp, "wb") as handle:
-            np.savez(handle, frames=chunk.frames, positions_m=chunk.positions_m, status=chunk.status,
-                     n_cams=chunk.n_cams, residual_px=chunk.residual_px, residual_mm=chunk.residual_mm,
-                     records=records)
+            np.savez(handle, fingerprint=stamp, frames=chunk.frames, positions_m=chunk.positions_m,
+                     status=chunk.status, n_cams=chunk.n_cams, residual_px=chunk.residual_px,
+                     residual_mm=chunk.residual_mm, records=records)
 
     write_atomic(path, write)
 
 
-def _load_chunk(path: Path) -> ChunkResult | None:
+class _BadChunk(Exception):
+    """A chunk file that is not a finished chunk of this run (it is recomputed)."""
+
+
+def _load_chunk(path: Path, *, fingerprint: str, frames: Sequence[int], n_dots: int) -> ChunkResult | None:
+    """A finished chunk of this run, validated; None if absent, damaged, or from another configuration.
+
+    A chunk is accepted only when it carries this run's fingerprint, lists exactly ``frames``, and
+    every array has its shape and valid values; anything else (an empty or truncated file left by a
+    power loss, a chunk of another configuration) is removed and recomputed.
+    """
+    if not path.exists() and not path.is_symlink():
+        return None
     try:
-        with np.load(path, allow_pickle=False) as data:
-            return ChunkResult(data["frames"], data["positions_m"], data["status"], data["n_cams"],
-                               data["residual_px"], data["residual_mm"],
-                               tuple(json.loads(data["records"].tobytes())))
-    except (OSError, ValueError, KeyError):
-        return None  # an unfinished or damaged chunk is simply recomputed
+        return _read_chunk(path, fingerprint=fingerprint, frames=frames, n_dots=n_dots)
+    except (_BadChunk, OSError, ValueError):
+        try:
+            path.unlink()
+        except OSError:
+            pass
+        return None
+
+
+def _read_chunk(path: Path, *, fingerprint: str, frames: Sequence[int], n_dots: int) -> ChunkResult:
+    from spinemocap.errors import InputError
+    from spinemocap.types import DotStatus
+
+    if path.is_symlink() or not path.is_file():
+        raise _BadChunk("not a regular file")
+    t = len(frames)
+    raw = path.read_bytes()
+    try:
+        archive = NpzReader(raw, path=path, error=InputError, kind="chunk")
+        stamp = archive.array("fingerprint", max_bytes=array_bytes_bound((64,), 1))
+        if stamp.dtype != np.uint8 or stamp.tobytes() != fingerprint.encode("ascii"):
+            raise _BadChunk("another run's chunk")
+        shapes = {"frames": (t,), "positions_m": (t, n_dots, 3), "status": (t, n_dots), "n_cams": (t, n_dots),
+                  "residual_px": (t, n_dots), "residual_mm": (t, n_dots)}
+        arrays = {name: archive.array(name, max_bytes=array_bytes_bound(want)) for name, want in shapes.items()}
+        if any(arrays[name].shape != want for name, want in shapes.items()):
+            raise _BadChunk("shapes")
+        got_frames = integer_array(arrays["frames"], "frames", path=path, error=InputError, dtype=np.int64, low=0)
+        if got_frames.tolist() != list(frames):
+            raise _BadChunk("frames")
+        status = integer_array(arrays["status"], "status", path=path, error=InputError, dtype=np.int8, low=0,
+                               high=len(DotStatus) - 1)
+        n_cams = integer_array(arrays["n_cams"], "n_cams", path=path, error=InputError, dtype=np.int16, low=0)
+        floats = {name: float_array(arrays[name], name, path=path, error=InputError, non_negative=name != "positions_m")
+                  for name in ("positions_m", "residual_px", "residual_mm")}
+        records_raw = archive.array("records", max_bytes=array_bytes_bound((t, 1_000_000), 1))
+    except InputError as exc:
+        raise _BadChunk(str(exc)) from None
+    if records_raw.dtype != np.uint8 or records_raw.ndim != 1:
+        raise _BadChunk("records")
+    try:
+        records = json.loads(records_raw.tobytes())
+        checked = [FrameRecord.model_validate(r) for r in records] if isinstance(records, list) else None
+    except (ValueError, RecursionError, UnicodeDecodeError):
+        raise _BadChunk("records") from None
+    if checked is None or [r.frame for r in checked] != list(frames):
+        raise _BadChunk("records")
+    return ChunkResult(got_frames, floats["positions_m"], status, n_cams, floats["residual_px"],
+                       floats["residual_mm"], tuple(records))
 
 
 def _build(kind: str, factory: Callable[..., Any], options: dict[str, Any], name: str) -> Any:
     try:
         return factory(**options)
-    except TypeError as exc:
+    except (TypeError, ValueError) as exc:
         raise ConfigError(f"{kind} {name!r}: bad options {sorted(options)}: {exc}") from None
 
 
@@ -153,10 +215,17 @@ def run_track(session_path: str | Path, out_path: str | Path, config: TrackConfi
     """Track a session and write the track file; resumes a partial run of the same command.
 
     ``registry`` gives the plugins (built with :meth:`Registry.load` when not given); worker
-    processes build their own.
+    processes build their own. The output is checked and locked before any work (a second run on
+    the same output fails at once); Ctrl-C raises :class:`~spinemocap.errors.Interrupted` saying
+    how to resume.
     """
     session_path = Path(session_path)
     out_path = Path(out_path)
+    check_output_file(out_path, option="--output")
+    partial = out_path.with_name(out_path.name + ".partial")
+    if partial.is_symlink() or (partial.exists() and not partial.is_dir()):
+        raise OutputError(f"{partial.name} (where a partial run is kept) is not a folder this program made "
+                          "(a file or a symbolic link); move it away", path=partial)
     registry = Registry.load() if registry is None else registry
     with open_session_for(session_path, config) as session:
         rig = session.rig
@@ -165,18 +234,38 @@ def run_track(session_path: str | Path, out_path: str | Path, config: TrackConfi
     if len(frames) == 0:
         raise ConfigError(f"no frames to track: range {config.frames.start}:{config.frames.stop} is outside "
                           f"the session's {session.n_frames} frames")
+    check_filter(config, rate_hz)
     layout = resolve_layout(config.layout, rows=config.rows, layouts=registry.layouts)
     from spinemocap.io.calibration import rig_to_toml
 
     fingerprint = _fingerprint(session_path, config, layout_to_json(layout), rig_to_toml(rig))
-    partial = out_path.with_name(out_path.name + ".partial")
+    with output_lock(out_path):
+        return _run_locked(session_path, out_path, partial, config, fingerprint, rig, rate_hz, frames, layout,
+                           registry, progress=progress, restart=restart)
+
+
+def check_filter(config: TrackConfig, rate_hz: float) -> None:
+    """Raise :class:`ConfigError` naming ``filter.cutoff_hz`` if the filter cannot run at this rate."""
+    if config.filter is None:
+        return
+    from spinemocap.filtering import butterworth_sos
+
+    try:
+        butterworth_sos(rate_hz / config.frames.step, config.filter.cutoff_hz, config.filter.order)
+    except ValueError as exc:
+        raise ConfigError(f"filter.cutoff_hz = {config.filter.cutoff_hz:g}: {exc}") from None
+
+
+def _run_locked(session_path: Path, out_path: Path, partial: Path, config: TrackConfig, fingerprint: str, rig: Rig,
+                rate_hz: float, frames: range, layout: TapeLayout, registry: Registry, *,
+                progress: ProgressCallback | None, restart: bool) -> Track:
     if restart and partial.exists():
         shutil.rmtree(partial)
     stamp = partial / "run.json"
     if partial.exists():
         try:
             same = json.loads(stamp.read_text())["fingerprint"] == fingerprint
-        except (OSError, ValueError, KeyError):
+        except (OSError, ValueError, KeyError, TypeError):
             same = False
         if not same:
             shutil.rmtree(partial)
@@ -187,8 +276,9 @@ def run_track(session_path: str | Path, out_path: str | Path, config: TrackConfi
     chunks = _chunks(frames, config.chunk_frames)
     done: dict[int, ChunkResult] = {}
     for chunk in chunks:
-        loaded = _load_chunk(partial / f"chunk_{chunk[0]:09d}.npz")
-        if loaded is not None and list(loaded.frames) == chunk:
+        loaded = _load_chunk(partial / f"chunk_{chunk[0]:09d}.npz", fingerprint=fingerprint, frames=chunk,
+                             n_dots=layout.n_dots)
+        if loaded is not None:
             done[chunk[0]] = loaded
     resumed = sum(len(c.frames) for c in done.values())
     todo = [c for c in chunks if c[0] not in done]
@@ -210,12 +300,17 @@ def run_track(session_path: str | Path, out_path: str | Path, config: TrackConfi
             failed = sum(1 for c in done.values() for r in c.records if r["state"] == "failed") + live["failed"]
             progress(Progress(n, len(frames), failed, resumed))
 
-    for chunk_result in _execute(session_path, config, todo, registry, layout, progress_frame=on_frame,
-                                 tape_detector=tape_detector):
-        live["frames"] = live["failed"] = 0
-        _save_chunk(partial / f"chunk_{int(chunk_result.frames[0]):09d}.npz", chunk_result)
-        done[int(chunk_result.frames[0])] = chunk_result
-        report()
+    try:
+        for chunk_result in _execute(session_path, config, todo, registry, layout, progress_frame=on_frame,
+                                     tape_detector=tape_detector):
+            live["frames"] = live["failed"] = 0
+            _save_chunk(partial / f"chunk_{int(chunk_result.frames[0]):09d}.npz", chunk_result, fingerprint)
+            done[int(chunk_result.frames[0])] = chunk_result
+            report()
+    except (KeyboardInterrupt, UserInterrupt):
+        saved = sum(len(c.frames) for c in done.values())
+        raise Interrupted(f"interrupted: {saved} of {len(frames)} frames are saved in {partial}; run the same "
+                          "command again to resume (--restart starts over)") from None
 
     ordered = [done[c[0]] for c in chunks]
     positions = np.concatenate([c.positions_m for c in ordered])
@@ -237,6 +332,7 @@ def run_track(session_path: str | Path, out_path: str | Path, config: TrackConfi
                   residual_mm=np.concatenate([c.residual_mm for c in ordered]))
     write_track(out_path, track)
     shutil.rmtree(partial, ignore_errors=True)
+    fsync_path(out_path.parent)
     return track
 
 
@@ -271,19 +367,50 @@ def _execute(session: Path, config: TrackConfig, chunks: list[list[int]], regist
     import multiprocessing
 
     context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=config.jobs, mp_context=context) as pool:
+    pool = ProcessPoolExecutor(max_workers=config.jobs, mp_context=context, initializer=_worker_init,
+                               initargs=(os.getpid(),))
+    try:
         pending: set[Future[ChunkResult]] = {
             pool.submit(_worker_chunk, str(session), config_json, c, tape_detector) for c in chunks
         }
-        try:
-            while pending:
-                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for future in finished:
-                    yield future.result()
-        except BaseException:
-            for future in pending:
-                future.cancel()
-            raise
+        while pending:
+            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for future in finished:
+                yield future.result()
+    except BaseException:
+        # Ctrl-C, an error, or the consumer stopped: do not wait for running chunks; stop the workers.
+        workers = list(getattr(pool, "_processes", {}).values())
+        pool.shutdown(wait=False, cancel_futures=True)
+        for worker in workers:
+            worker.terminate()
+        for worker in workers:
+            worker.join(5)
+        raise
+    pool.shutdown(wait=True)
+
+
+_PARENT_POLL_S = 0.5
+
+
+def _worker_init(parent_pid: int) -> None:
+    """In each worker process: ignore Ctrl-C (the parent handles it) and exit when the parent is gone.
+
+    A parent killed with ``kill -9`` cannot stop its workers; each worker watches its parent and
+    exits within ``_PARENT_POLL_S`` once it has died (its parent process id changes).
+    """
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    def watch() -> None:
+        import time
+
+        while True:
+            if os.getppid() != parent_pid:
+                os._exit(1)
+            time.sleep(_PARENT_POLL_S)
+
+    threading.Thread(target=watch, name="spinemocap-parent-watch", daemon=True).start()
 
 
 def _execute_dask(session: str, config: TrackConfig, config_json: str, chunks: list[list[int]],
