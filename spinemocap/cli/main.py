@@ -11,10 +11,16 @@ import sys
 from collections.abc import Sequence
 from typing import Annotated
 
-import typer
+# OpenCV and its FFmpeg back end print their own warnings (e.g. "moov atom not found") before our
+# one-line message; keep them quiet unless the user asked for them (read when cv2 is imported).
+os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
+os.environ.setdefault("OPENCV_LOG_LEVEL", "OFF")
+os.environ.setdefault("OPENCV_VIDEOIO_DEBUG", "0")
 
-from spinemocap import __version__
-from spinemocap.errors import SpinemocapError
+import typer  # noqa: E402
+
+from spinemocap import __version__  # noqa: E402
+from spinemocap.errors import Interrupted, SpinemocapError, UserInterrupt  # noqa: E402
 
 app = typer.Typer(
     name="spinemocap",
@@ -76,6 +82,7 @@ def run(argv: Sequence[str] | None = None) -> int:
     ``SPINEMOCAP_DEBUG=1`` they propagate with their traceback. Usage errors, ``--help`` and
     ``typer.Exit`` are handled by click (standalone mode), which exits; its code is returned.
     """
+    previous = _install_sigint()
     try:
         app(args=None if argv is None else list(argv), prog_name="spinemocap")
     except SpinemocapError as error:
@@ -83,12 +90,44 @@ def run(argv: Sequence[str] | None = None) -> int:
             raise
         typer.echo(f"error: {_one_line(error)}", err=True)
         return error.exit_code
+    except (KeyboardInterrupt, UserInterrupt):
+        if os.environ.get("SPINEMOCAP_DEBUG") == "1":
+            raise
+        typer.echo("error: interrupted", err=True)
+        return Interrupted.exit_code
     except SystemExit as exit_:
         if exit_.code is None or isinstance(exit_.code, int):
             return exit_.code or 0
         typer.echo(str(exit_.code), err=True)
         return 1
+    finally:
+        _restore_sigint(previous)
     return 0
+
+
+def _raise_interrupt(signum: int, frame: object) -> None:
+    raise UserInterrupt()
+
+
+def _install_sigint() -> object:
+    """Route Ctrl-C to :class:`UserInterrupt` (main thread only; returns the previous handler)."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    previous = signal.getsignal(signal.SIGINT)
+    if previous is signal.default_int_handler:
+        signal.signal(signal.SIGINT, _raise_interrupt)
+        return previous
+    return None
+
+
+def _restore_sigint(previous: object) -> None:
+    import signal
+
+    if previous is not None:
+        signal.signal(signal.SIGINT, previous)  # type: ignore[arg-type]
 
 
 def main(argv: Sequence[str] | None = None) -> None:
