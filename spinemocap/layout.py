@@ -24,12 +24,15 @@ from __future__ import annotations
 
 import itertools
 import math
+import re
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
+
+from scipy.spatial import cKDTree
 
 from spinemocap._arrays import set_frozen
 from spinemocap.errors import LayoutError
@@ -38,6 +41,13 @@ ROW_TOLERANCE_MM = 0.5
 MAX_DOTS = 10_000
 MAX_COORDINATE_MM = 1e6
 """Largest |x|, |y|, dot diameter and tape width (1 km): keeps distance arithmetic finite."""
+LABEL_PATTERN = r"^[A-Za-z0-9_.\-]{1,32}$"
+"""What a dot label may be: what every exporter can carry unchanged (C3D and TRC columns, OpenSim
+marker names, which are XML names and path elements, CSV fields unquoted): 1..32 ASCII letters,
+digits, ``_``, ``.`` or ``-``."""
+_LABEL = re.compile(LABEL_PATTERN)
+_BLOCK_ELEMENTS = 1 << 20
+"""Pairwise work between two rows is done in blocks of about this many pairs (bounded memory)."""
 EdgeKind = Literal["transverse", "longitudinal", "long"]
 EDGE_KINDS: tuple[EdgeKind, ...] = ("transverse", "longitudinal", "long")
 
@@ -126,16 +136,18 @@ class TapeLayout:
     @cached_property
     def base_band_mm(self) -> tuple[float, float]:
         """Shortest and longest edge of the paper's set: row neighbours + adjacent-row pairs."""
-        lengths = []
+        lo, hi = np.inf, -np.inf
         for r in range(1, self.n_rows + 1):
             row = np.flatnonzero(self.rows == r)
-            xs = np.sort(self.xy_mm[row, 0])
-            lengths.extend(np.diff(xs).tolist())
+            gaps = np.diff(np.sort(self.xy_mm[row, 0]))
+            if len(gaps):
+                lo, hi = min(lo, float(gaps.min())), max(hi, float(gaps.max()))
             if r < self.n_rows:
                 nxt = np.flatnonzero(self.rows == r + 1)
-                d = np.linalg.norm(self.xy_mm[row, None] - self.xy_mm[None, nxt], axis=-1)
-                lengths.extend(d.ravel().tolist())
-        return float(min(lengths)), float(max(lengths))
+                for block in _blocks(len(row), len(nxt)):
+                    d = np.linalg.norm(self.xy_mm[row[block], None] - self.xy_mm[None, nxt], axis=-1)
+                    lo, hi = min(lo, float(d.min())), max(hi, float(d.max()))
+        return float(lo), float(hi)
 
     @property
     def edge_band_mm(self) -> tuple[float, float]:
@@ -147,7 +159,7 @@ class TapeLayout:
     def lp_edges(self) -> NDArray[np.int64]:
         """Edges of the LP graph ``(E_lp, 2)``: all dot pairs within the base band."""
         lo, hi = self.base_band_mm
-        i, j = np.triu_indices(self.n_dots, k=1)
+        i, j = close_pairs(self.xy_mm, hi + 1e-6)
         d = np.linalg.norm(self.xy_mm[i] - self.xy_mm[j], axis=1)
         keep = (d >= lo - 1e-6) & (d <= hi + 1e-6)
         edges = np.stack([i[keep], j[keep]], axis=1).astype(np.int64)
@@ -219,17 +231,24 @@ def _mrf_edges(xy: NDArray[np.float64], rows: NDArray[np.int64]) -> tuple[NDArra
             kinds.append(0)
     for r in range(n_rows - 1):
         lower, upper = members[r], members[r + 1]
-        d = np.linalg.norm(xy[lower, None] - xy[None, upper], axis=-1)  # (n_lower, n_upper)
-        link = (d <= d.min(axis=1, keepdims=True) * 1.05) | (d <= d.min(axis=0, keepdims=True) * 1.05)
-        for i, j in zip(*np.nonzero(link), strict=True):
-            edges.append((int(lower[i]), int(upper[j])))
-            kinds.append(1)
+        blocks = _blocks(len(lower), len(upper))
+        col_min = np.full(len(upper), np.inf)
+        for block in blocks:  # (n_block, n_upper) at a time
+            d = np.linalg.norm(xy[lower[block], None] - xy[None, upper], axis=-1)
+            col_min = np.minimum(col_min, d.min(axis=0))
+        for block in blocks:
+            d = np.linalg.norm(xy[lower[block], None] - xy[None, upper], axis=-1)
+            link = (d <= d.min(axis=1, keepdims=True) * 1.05) | (d <= col_min[None, :] * 1.05)
+            for i, j in zip(*np.nonzero(link), strict=True):
+                edges.append((int(lower[block][i]), int(upper[j])))
+                kinds.append(1)
     for r in range(n_rows - 2):
         lower, upper = members[r], members[r + 2]
-        dx = np.abs(xy[lower, None, 0] - xy[None, upper, 0])
-        for i, j in zip(*np.nonzero(dx <= ROW_TOLERANCE_MM), strict=True):
-            edges.append((int(lower[i]), int(upper[j])))
-            kinds.append(2)
+        for block in _blocks(len(lower), len(upper)):
+            dx = np.abs(xy[lower[block], None, 0] - xy[None, upper, 0])
+            for i, j in zip(*np.nonzero(dx <= ROW_TOLERANCE_MM), strict=True):
+                edges.append((int(lower[block][i]), int(upper[j])))
+                kinds.append(2)
     e = np.array(edges, dtype=np.int64).reshape(-1, 2)
     k = np.array(kinds, dtype=np.int8)
     e.flags.writeable = False
@@ -246,6 +265,9 @@ def validate_layout_geometry(name: str, labels: tuple[str, ...], xy_mm: NDArray[
         raise LayoutError(f"layout {name!r} has {len(labels)} dots; at most {MAX_DOTS} are supported")
     seen: set[str] = set()
     for label in labels:
+        if not _LABEL.match(label):
+            raise LayoutError(f"layout {name!r}: dot label {label!r} is not usable by every exporter; labels are "
+                              "1..32 ASCII letters, digits, '_', '.' or '-'")
         if label in seen:
             raise LayoutError(f"layout {name!r}: duplicate dot label {label!r}")
         seen.add(label)
@@ -262,15 +284,46 @@ def validate_layout_geometry(name: str, labels: tuple[str, ...], xy_mm: NDArray[
         raise LayoutError(f"layout {name!r}: stretch must be in [0, 1), got {stretch}")
     if len(np.unique(np.round(xy_mm[:, 1] / ROW_TOLERANCE_MM))) < 2 or np.ptp(xy_mm[:, 1]) <= ROW_TOLERANCE_MM:
         raise LayoutError(f"layout {name!r}: needs at least two rows of dots (distinct y)")
-    i, j = np.triu_indices(len(labels), k=1)
-    if len(i):
-        d = np.linalg.norm(xy_mm[i] - xy_mm[j], axis=1)
-        k = int(np.argmin(d))
-        if d[k] < dot_diameter_mm:
+    if len(labels) > 1:
+        i, j, d = closest_pair(xy_mm)
+        if d < dot_diameter_mm:
             raise LayoutError(
-                f"layout {name!r}: dots {labels[i[k]]!r} and {labels[j[k]]!r} overlap "
-                f"({d[k]:.2f} mm apart, dot diameter {dot_diameter_mm} mm)"
+                f"layout {name!r}: dots {labels[i]!r} and {labels[j]!r} overlap "
+                f"({d:.2f} mm apart, dot diameter {dot_diameter_mm} mm)"
             )
+
+
+def _blocks(n_rows: int, n_cols: int) -> list[slice]:
+    """Slices of ``range(n_rows)`` so that each block times ``n_cols`` stays near ``_BLOCK_ELEMENTS``."""
+    step = max(1, _BLOCK_ELEMENTS // max(n_cols, 1))
+    return [slice(k, min(k + step, n_rows)) for k in range(0, n_rows, step)]
+
+
+def close_pairs(xy_mm: NDArray[np.float64], radius_mm: float) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Dot pairs ``i < j`` that may lie within ``radius_mm``, in ``np.triu_indices`` order (KD-tree;
+    a little slack: callers apply their exact test). Memory grows with the pairs found, not D²."""
+    slack = radius_mm * 1e-9 + 1e-9
+    pairs = cKDTree(xy_mm).query_pairs(radius_mm + slack, output_type="ndarray").astype(np.int64).reshape(-1, 2)
+    pairs = np.sort(pairs, axis=1)
+    order = np.lexsort((pairs[:, 1], pairs[:, 0]))
+    return pairs[order, 0], pairs[order, 1]
+
+
+def closest_pair(xy_mm: NDArray[np.float64]) -> tuple[int, int, float]:
+    """The closest two dots ``(i, j, distance_mm)``, ``i < j`` (the first such pair in ``triu`` order),
+    with the distance computed as ``np.linalg.norm`` of the difference. KD-tree, O(D log D)."""
+    _, index = np.unique(xy_mm, axis=0, return_inverse=True)
+    index = index.ravel()
+    if len(np.unique(index)) < len(index):  # two dots at one place
+        counts = np.bincount(index)
+        i = int(np.flatnonzero(counts[index] > 1)[0])
+        j = int(np.flatnonzero(index == index[i])[1])
+        return i, j, 0.0
+    nearest, _ = cKDTree(xy_mm).query(xy_mm, k=2)
+    i, j = close_pairs(xy_mm, float(nearest[:, 1].min()))
+    d = np.linalg.norm(xy_mm[i] - xy_mm[j], axis=1)
+    k = int(np.argmin(d))
+    return int(i[k]), int(j[k]), float(d[k])
 
 
 def kinesio_layout(rows: int = 9, *, name: str | None = None, pitch_mm: float = 22.0,

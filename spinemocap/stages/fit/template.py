@@ -41,7 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from spinemocap.geometry.projector import Projector, focal_px
-from spinemocap.layout import TapeLayout
+from spinemocap.layout import TapeLayout, closest_pair
 from spinemocap.stages.fit.curve import TapeCurve, fit_curve
 from spinemocap.stages.fit.problem import FeasiblePoints, FitProblem
 from spinemocap.types import DotStatus, TapeFit
@@ -171,8 +171,7 @@ class _RowModel:
             ys.append(float(layout.xy_mm[idx, 1].mean()))
         y = np.array(ys)
         pitch = float(np.diff(y).min()) if len(y) > 1 else 1.0
-        i, j = np.triu_indices(layout.n_dots, 1)
-        spacing = float(np.linalg.norm(layout.xy_mm[i] - layout.xy_mm[j], axis=1).min())
+        spacing = closest_pair(layout.xy_mm)[2]
         width = max(len(x) for x in xs)
         pxs = np.full((len(xs), width), np.nan)
         pdots = np.full((len(xs), width), -1, dtype=np.int64)
