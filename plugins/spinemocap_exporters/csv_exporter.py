@@ -22,6 +22,13 @@ from spinemocap.api import DotStatus, ExportError, Trajectories, write_text_atom
 HEADER = "frame,time_s,label,x_mm,y_mm,z_mm,status,n_cams,residual_mm"
 
 
+def csv_field(text: str) -> str:
+    """``text`` as one CSV field (RFC 4180): quoted, with doubled quotes, if it holds , " or a line break."""
+    if any(ch in text for ch in ',"\r\n'):
+        return '"' + text.replace('"', '""') + '"'
+    return text
+
+
 class CsvExporter:
     """``export(trajectories, out.csv)`` → ``[out.csv]``; accepts (and ignores) ``layout=``."""
 
@@ -35,7 +42,7 @@ class CsvExporter:
         t, d = trajectories.status.shape
         frames = np.repeat(trajectories.first_frame + np.arange(t), d)
         times = np.repeat(trajectories.times_s, d)
-        labels = np.tile(np.array(trajectories.labels, dtype=object), t)
+        labels = np.tile(np.array([csv_field(lab) for lab in trajectories.labels], dtype=object), t)
         xyz = trajectories.positions_m.reshape(-1, 3) * 1000.0
         missing = (trajectories.status.ravel() == DotStatus.MISSING) | ~np.all(np.isfinite(xyz), axis=1)
         coords = np.char.mod(f"%.{self.decimals}f", np.nan_to_num(xyz))

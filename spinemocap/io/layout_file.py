@@ -11,7 +11,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from spinemocap.errors import LayoutError
 from spinemocap.io._files import read_text_limited, validation_message
-from spinemocap.layout import MAX_DOTS, TapeLayout
+from spinemocap.layout import LABEL_PATTERN, MAX_DOTS, TapeLayout
 from spinemocap.plugin.records import LayoutPlugin
 
 MAX_LAYOUT_BYTES = 10_000_000
@@ -20,7 +20,9 @@ _UNIT_TO_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
 
 class DotModel(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True)
-    label: str = Field(min_length=1, max_length=32, description="unique dot label, e.g. R01L")
+    label: str = Field(min_length=1, max_length=32, pattern=LABEL_PATTERN,
+                       description="unique dot label, e.g. R01L: ASCII letters, digits, _ . - (what every exporter "
+                                   "carries)")
     x: float = Field(description="across the tape; negative = subject's left seen from behind")
     y: float = Field(description="along the tape from the caudal end")
 
