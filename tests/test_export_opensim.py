@@ -249,15 +249,15 @@ def test_errors(trial: SyntheticSpineTrial, tmp_path: Path) -> None:
     with pytest.raises(UsageError, match="coupled"):
         export_opensim(traj, tmp_path, LAYOUT, OpenSimOptions(model_path=CHRISTOPHY, spine_dof="coupled"))
     with pytest.raises(ExportError, match="not found"):
-        export_opensim(traj, tmp_path, LAYOUT, OpenSimOptions(model_path=tmp_path / "nope.osim"))
+        export_opensim(traj, tmp_path / "out", LAYOUT, OpenSimOptions(model_path=tmp_path / "nope.osim"))
     with quiet_opensim():
         block = osim.Model()
         block.addBody(osim.Body("block", 1.0, osim.Vec3(0), osim.Inertia(1, 1, 1)))
         block.printToXML(str(tmp_path / "block.osim"))
     with pytest.raises(ExportError, match="no sacrum"):
-        export_opensim(traj, tmp_path, LAYOUT, OpenSimOptions(model_path=tmp_path / "block.osim"))
+        export_opensim(traj, tmp_path / "out", LAYOUT, OpenSimOptions(model_path=tmp_path / "block.osim"))
     with pytest.raises(UsageError, match="reference"):
-        export_opensim(traj, tmp_path, LAYOUT, OpenSimOptions(reference=(50, 60)))
+        export_opensim(traj, tmp_path / "out", LAYOUT, OpenSimOptions(reference=(50, 60)))
 
 
 def test_coupled_and_free_exports(trial: SyntheticSpineTrial, tmp_path: Path) -> None:

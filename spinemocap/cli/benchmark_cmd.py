@@ -40,7 +40,11 @@ def paper(
         write_docs_section,
     )
     from spinemocap.io.atomic import write_text_atomic
+    from spinemocap.io.outputs import check_output_dir, check_output_file
 
+    check_output_dir(work, option="--work")
+    if docs is not None:
+        check_output_file(docs, option="--docs")
     t0 = time.perf_counter()
     config_values = {"mrf": mrf} if mrf else {}
     names = tuple(o.strip() for o in occlusion.split(",") if o.strip())

@@ -49,6 +49,12 @@ def compare(
         raise UsageError(f"--planes takes 1, 2 or 3, got {', '.join(map(str, plane_counts))}")
     if mesh is None and not plane_counts:
         raise UsageError("nothing to compare: give --mesh MESHES and/or --planes N")
+    from spinemocap.io.outputs import check_distinct, check_output_file
+
+    outputs = {option: path for option, path in (("--json", json_out), ("--out", out)) if path is not None}
+    for option, path in outputs.items():
+        check_output_file(path, option=option)
+    check_distinct(outputs)
     t = read_track(track)
     meshes = read_mesh_sequence(mesh, body_model=body_model) if mesh is not None else None
     points = None

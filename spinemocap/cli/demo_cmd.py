@@ -27,6 +27,10 @@ def demo(
     from spinemocap.synth import make_capture
     from spinemocap.tracking import Progress, run_track
 
+    from spinemocap.io.outputs import check_output_dir
+
+    if out is not None:
+        check_output_dir(out, option="OUT")
     registry = Registry.load()
     root = out if out is not None else Path(tempfile.mkdtemp(prefix="spinemocap-demo-"))
     session = root / "session"

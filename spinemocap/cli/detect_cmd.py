@@ -85,8 +85,14 @@ def detect(
     from spinemocap.plugin.registry import Registry
     from spinemocap.stages.detect import detect_frame
 
+    from spinemocap.io.outputs import check_distinct, check_output_dir, check_output_file
+
     if learn_colour < 0:
         raise UsageError("--learn-colour must be ≥ 0")
+    check_output_file(out, option="--out")
+    if overlay is not None:
+        check_output_dir(overlay, option="--overlay")
+        check_distinct({"--out": out, "--overlay": overlay}, folders=frozenset({"--overlay"}))
     tape_options = parse_options(option, "--option")
     if weights is not None:
         tape_options["weights"] = str(weights)

@@ -38,6 +38,9 @@ def train(
     from spinemocap.cli.detect_cmd import build_detector
     from spinemocap.cli.progress import progress_bar
 
+    from spinemocap.io.outputs import check_output_file
+
+    check_output_file(out, option="--out")
     for path in data:
         if not path.exists():
             raise UsageError(f"training data not found: {path}")

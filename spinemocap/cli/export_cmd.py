@@ -20,6 +20,31 @@ def _parse_exporters(pairs: list[str] | None) -> list[tuple[str, Path]]:
     return out
 
 
+def check_export_outputs(outputs: list[tuple[str, Path, bool]]) -> None:
+    """Check every output path of one export before anything is read or written:
+    ``(exporter, path, is_folder)``; file outputs must not be folders, folders must not be files,
+    an OpenSim folder is new, empty or an earlier export, and no two outputs share a path."""
+    from spinemocap.export.opensim.export import SUMMARY_FILE
+    from spinemocap.io.outputs import check_distinct, check_output_dir, check_output_file, check_replaceable_dir
+
+    named: dict[str, Path] = {}
+    folders: set[str] = set()
+    for name, path, is_folder in outputs:
+        option = f"--{name}" if name in ("c3d", "trc", "opensim") else f"--exporter {name}"
+        if option in named:
+            option = f"{option} ({path})"
+        if name == "opensim":
+            check_replaceable_dir(path, option=option, signature=SUMMARY_FILE)
+        elif is_folder:
+            check_output_dir(path, option=option)
+        else:
+            check_output_file(path, option=option)
+        named[option] = path
+        if is_folder:
+            folders.add(option)
+    check_distinct(named, folders=frozenset(folders))
+
+
 def export(
     track: Annotated[Path, typer.Argument(help="Track file written by `spinemocap track` (.npz).")],
     c3d: Annotated[Path | None, typer.Option("--c3d", help="Write a C3D file.")] = None,
@@ -86,7 +111,9 @@ def export(
         raise UsageError("nothing to export: give --c3d, --trc, --opensim or --exporter NAME=PATH")
 
     registry = Registry.load()
-    exporters = [(name, path, registry.exporters.get(name).factory(), options) for name, path, options in jobs]
+    records = [(name, path, registry.exporters.get(name), options) for name, path, options in jobs]
+    check_export_outputs([(name, path, record.suffix == "") for name, path, record, _ in records])
+    exporters = [(name, path, record.factory(), options) for name, path, record, options in records]
     loaded = read_track(track)
     trajectories = loaded.trajectories
     layout = loaded.layout

@@ -18,7 +18,9 @@ def inspect(
 ) -> None:
     """Write reprojected-dot overlays, trajectory/residual/status plots and report.html."""
     from spinemocap.evaluation.inspect import inspect as run
+    from spinemocap.io.outputs import check_output_dir
 
+    check_output_dir(out, option="--out")
     report = run(read_track(track), out, session=session, n_overlays=overlays)
     typer.echo(f"wrote {report}")
 

@@ -55,6 +55,9 @@ def synth(
     if codec not in ("mp4v", "MJPG"):
         raise UsageError(f"--codec must be mp4v or MJPG, got {codec!r}")
     occ: int | str = int(occluders) if occluders.strip().isdigit() else occluders
+    from spinemocap.io.outputs import check_output_dir
+
+    check_output_dir(out_dir, option="OUT_DIR")
     with progress_bar("rendering", total=frames, quiet=quiet) as update:
         info = make_capture(out_dir, preset=preset, n_frames=frames, occluders=occ, motion=motion, seed=seed,
                             layout=layout, rows=rows, tape_colour=tape_colour, skin_tone=skin_tone, video=video,

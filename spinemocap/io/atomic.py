@@ -46,7 +46,7 @@ def _sweep_stale(target: Path, suffixes: tuple[str, ...]) -> None:
         return
     for sibling in siblings:
         name = sibling.name
-        if not name.startswith(prefix) or not name.endswith(suffixes):
+        if not name.startswith(prefix) or not any(suffix in name for suffix in suffixes):
             continue
         pid_text = name[len(prefix):].split(".", 1)[0]
         if not pid_text.isdigit() or _alive(int(pid_text)):

@@ -57,6 +57,22 @@ def check_output_dir(path: str | Path, *, option: str) -> Path:
     return path
 
 
+def check_replaceable_dir(path: str | Path, *, option: str, signature: str) -> Path:
+    """Check a folder output that is written as a whole (:func:`~spinemocap.io.atomic.atomic_dir`):
+    it may not exist yet, be empty, or be an earlier output of the same kind (it holds
+    ``signature``); a folder with other contents is never replaced."""
+    path = check_output_dir(path, option=option)
+    if path.is_dir():
+        try:
+            contents = [p.name for p in path.iterdir()]
+        except OSError as exc:
+            raise OutputError(f"{option}: cannot list the folder: {exc.strerror or exc}", path=path) from None
+        if contents and signature not in contents:
+            raise OutputError(f"{option}: the folder exists and is not an earlier output of this kind (no {signature}); "
+                              "it is replaced as a whole, so give a new or empty folder", path=path)
+    return path
+
+
 def check_distinct(outputs: Mapping[str, Path], *, folders: frozenset[str] = frozenset()) -> None:
     """Two outputs of one command must be different paths, and no output may lie inside an output
     folder (option names in ``folders``), which is replaced as a whole."""

@@ -64,7 +64,8 @@ from spinemocap.export.opensim.util import import_opensim, quiet_opensim
 from spinemocap.export.prepare import check_layout, present_mask
 from spinemocap.export.tape_geometry import complete_reference, reference_frame_index, tape_shape
 from spinemocap.export.trc import write_trc
-from spinemocap.io.atomic import write_text_atomic
+from spinemocap.io.atomic import atomic_dir, write_text_atomic
+from spinemocap.io.outputs import check_replaceable_dir
 from spinemocap.layout import TapeLayout
 from spinemocap.types import Trajectories
 
@@ -239,8 +240,18 @@ def export_opensim(trajectories: Trajectories, out_dir: str | Path, layout: Tape
                          "couplers (choose regularised or free)")
     if trajectories.n_frames == 0:
         raise ExportError("no frames to export")
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    final = check_replaceable_dir(out_dir, option="--opensim", signature=SUMMARY_FILE)
+    with atomic_dir(final) as out:  # all files or none: a killed or failed export leaves the old folder
+        written = _export_into(out, trajectories, layout, options, progress)
+    return OpenSimExport(files=tuple(final / p.relative_to(out) for p in written.files), ik=written.ik,
+                         summary=written.summary)
+
+
+SUMMARY_FILE = "ik_summary.json"
+
+
+def _export_into(out: Path, trajectories: Trajectories, layout: TapeLayout, options: OpenSimOptions,
+                 progress: Callable[[int, int], None] | None) -> OpenSimExport:
     labels = tuple(trajectories.labels)
     markers = np.where(present_mask(trajectories)[:, :, None], to_opensim(trajectories.positions_m,
                                                                              trajectories.up_axis), np.nan)
@@ -311,9 +322,16 @@ def export_opensim(trajectories: Trajectories, out_dir: str | Path, layout: Tape
                                     end_s=float(times[-1]), marker_weights=mean_weights,
                                     coordinate_weights=regularisation, accuracy=options.resolved_accuracy))
     files.extend(_write_results(out, result, summary, options.plots))
-    files.append(write_text_atomic(out / "ik_summary.json", json.dumps(
-        {**summary, "files": [p.name for p in files] + ["ik_summary.json"]}, indent=2, allow_nan=False)))
+    files.append(write_text_atomic(out / SUMMARY_FILE, json.dumps(
+        {**summary, "files": [p.name for p in files] + [SUMMARY_FILE]}, indent=2, allow_nan=False)))
     return OpenSimExport(files=tuple(files), ik=result, summary=summary)
+
+
+def opensim_message(exc: BaseException, *, max_chars: int = 1000) -> str:
+    """OpenSim's own error text on one line, whole: SimTK puts the location ("SimTK Exception thrown
+    at Xml.cpp:817:") on the first line and the reason on the next ones."""
+    text = " ".join(line.strip() for line in str(exc).splitlines() if line.strip())
+    return text if len(text) <= max_chars else text[: max_chars - 1].rstrip() + "…"
 
 
 def _upper_level(joint_label: str) -> str:
@@ -327,7 +345,7 @@ def _load_model(osim: Any, path: Path) -> Any:
     try:
         model = osim.Model(str(path))
     except RuntimeError as exc:
-        raise ExportError(f"OpenSim cannot read the model: {str(exc).splitlines()[0][:300]}", path=path) from None
+        raise ExportError(f"OpenSim cannot read the model: {opensim_message(exc)}", path=path) from None
     return model
 
 
