@@ -78,9 +78,40 @@ def read_calibration(path: str | Path, *, readers: Sequence[CalibrationReaderPlu
            else chosen.factory().read(path, translation_unit=translation_unit))
     if not isinstance(rig, Rig):
         raise CalibrationError(f"reader {name!r} returned {type(rig).__name__}, not a Rig", path=path)
-    if not np.all([np.all(np.isfinite(c.matrix)) for c in rig]):
-        raise CalibrationError("non-finite intrinsics", path=path)
+    check_plausible(rig, path=path)
     return rig
+
+
+MIN_FOCAL_FRACTION = 0.01
+MAX_FOCAL_FRACTION = 1000.0
+"""A focal length is plausible between 1 % and 1000× the image's larger side (fields of view from
+~180° down to ~0.06°); anything else is a unit or typing error (e.g. ``fx = 1e-300``)."""
+MAX_TRANSLATION_M = 1e4
+
+
+def check_plausible(rig: Rig, *, path: Path) -> None:
+    """Raise :class:`CalibrationError` for a camera no measurement can come from: non-finite numbers,
+    a focal length outside ``MIN/MAX_FOCAL_FRACTION`` of the image size, a principal point far
+    outside the image, a camera farther than ``MAX_TRANSLATION_M`` from the origin."""
+    for cam in rig:
+        where = f"camera {cam.name!r}"
+        numbers = (cam.matrix, cam.distortion, cam.rotation_rodrigues, cam.translation_m)
+        if not all(np.all(np.isfinite(np.asarray(v, dtype=float))) for v in numbers):
+            raise CalibrationError(f"{where}: non-finite intrinsics or extrinsics", path=path)
+        width, height = (float(v) for v in cam.size_px)
+        side = max(width, height)
+        for key, value in (("fx", cam.matrix[0, 0]), ("fy", cam.matrix[1, 1])):
+            if not MIN_FOCAL_FRACTION * side <= value <= MAX_FOCAL_FRACTION * side:
+                raise CalibrationError(f"{where}: matrix {key} = {value:g} px is implausible for a {width:g}×"
+                                       f"{height:g} image (expected {MIN_FOCAL_FRACTION * side:g}.."
+                                       f"{MAX_FOCAL_FRACTION * side:g} px)", path=path)
+        for key, value, extent in (("cx", cam.matrix[0, 2], width), ("cy", cam.matrix[1, 2], height)):
+            if not -extent <= value <= 2 * extent:
+                raise CalibrationError(f"{where}: matrix {key} = {value:g} px lies far outside the image "
+                                       f"(0..{extent:g})", path=path)
+        if float(np.linalg.norm(cam.translation_m)) > MAX_TRANSLATION_M:
+            raise CalibrationError(f"{where}: translation puts the camera more than {MAX_TRANSLATION_M:g} m from "
+                                   "the origin (millimetres read as metres? see translation_unit)", path=path)
 
 
 def calibration_rate_hz(path: str | Path) -> float | None:
@@ -96,6 +127,10 @@ def calibration_rate_hz(path: str | Path) -> float | None:
         return None
     for key in ("fps", "rate_hz", "framerate"):
         value = metadata.get(key) if isinstance(metadata, dict) else None
-        if isinstance(value, (int, float)) and not isinstance(value, bool) and 0 < value < 1e6:
+        if value is None:
+            continue
+        if isinstance(value, (int, float)) and not isinstance(value, bool) and 0 < value <= 1e6:
             return float(value)
+        raise CalibrationError(f"metadata.{key} = {value!r} is not a frame rate (a number in (0, 1e6] Hz)",
+                               path=path)
     return None
