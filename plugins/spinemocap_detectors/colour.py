@@ -17,6 +17,7 @@ from __future__ import annotations
 import io
 import json
 import zipfile
+import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
@@ -186,6 +187,11 @@ def palette_clusters(image: NDArray[np.uint8], n_clusters: int, *, bits: int = 5
     return labels, centres.astype(np.float32), centres_rgb.astype(np.float32)
 
 
+MAX_LUT_FILE_BYTES = 64_000_000
+MAX_LUT_MEMBER_BYTES = (1 << 24) // 8 + 65_536
+"""The largest table (8 bits per channel, bit-packed) plus room for an ``.npy`` header."""
+
+
 def save_colour_lut(path: str | Path, lut: ColourLut) -> Path:
     """Write ``lut`` as an ``.npz`` (JSON meta + bit-packed table), atomically."""
     meta = json.dumps({"format": FORMAT_NAME, "version": FORMAT_VERSION, "bits": lut.bits, "source": lut.source})
@@ -202,11 +208,18 @@ def load_colour_lut(path: str | Path) -> ColourLut:
         raw = path.read_bytes()
     except OSError as exc:
         raise InputError(f"cannot read the tape colour model: {exc.strerror or exc}", path=path) from None
+    if len(raw) > MAX_LUT_FILE_BYTES:
+        raise InputError(f"file is {len(raw)} bytes, too large for a tape colour model", path=path)
     try:
         archive = np.load(io.BytesIO(raw), allow_pickle=False)
+        for member in ("meta.npy", "table.npy"):  # only these are read, each bounded (no zip bombs)
+            info = archive.zip.getinfo(member)
+            if info.file_size > MAX_LUT_MEMBER_BYTES or info.flag_bits & 0x1:
+                raise ValueError(f"{member} is encrypted or larger than {MAX_LUT_MEMBER_BYTES} bytes")
         meta = json.loads(archive["meta"].tobytes().decode("utf-8"))
         packed = archive["table"]
-    except (ValueError, OSError, KeyError, zipfile.BadZipFile, EOFError, UnicodeDecodeError) as exc:
+    except (ValueError, OSError, KeyError, zipfile.BadZipFile, EOFError, UnicodeDecodeError, zlib.error,
+            NotImplementedError, RuntimeError, RecursionError, TypeError, AttributeError) as exc:
         raise InputError(f"not a tape colour model (.npz with meta and table): {exc}", path=path) from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT_NAME:
         raise InputError(f"not a {FORMAT_NAME} file", path=path)
