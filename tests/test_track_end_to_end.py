@@ -11,6 +11,7 @@ import pytest
 
 from spinemocap.cli.main import run
 from spinemocap.config import FrameRange, resolve_config
+from spinemocap.errors import Interrupted
 from spinemocap.evaluation.tracks import evaluate_track
 from spinemocap.io.track import read_track
 from spinemocap.synth import make_capture
@@ -76,7 +77,7 @@ def test_resume_after_interruption_gives_the_same_track(capture: Path, tmp_path:
         if p.done >= 4:  # inside the second chunk: the first one is saved
             raise KeyboardInterrupt
 
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(Interrupted, match="3 of 6 frames are saved"):
         run_track(capture, out, config(), progress=interrupt)
     assert not out.exists()
     assert len(list((tmp_path / "t.npz.partial").glob("chunk_*.npz"))) == 1
