@@ -25,9 +25,9 @@ from spinemocap.errors import ConfigError, Interrupted, OutputError, SessionErro
 from spinemocap.geometry import Rig
 from spinemocap.io._files import NpzReader, array_bytes_bound, float_array, integer_array
 from spinemocap.io.atomic import fsync_path, write_atomic, write_text_atomic
-from spinemocap.io.outputs import check_output_file
-from spinemocap.io.lock import output_lock
 from spinemocap.io.layout_file import layout_to_json, resolve_layout
+from spinemocap.io.lock import output_lock
+from spinemocap.io.outputs import check_output_file
 from spinemocap.io.session import open_session_for
 from spinemocap.io.track import FrameRecord, Track, make_meta, write_track
 from spinemocap.layout import TapeLayout

@@ -23,7 +23,12 @@ from hypothesis import strategies as st
 
 from spinemocap.errors import InputError, TrackFileError
 from spinemocap.io.calibration import read_calibration
-from spinemocap.io.detections import DetectionsMeta, build_detections, read_detections, write_detections
+from spinemocap.io.detections import (
+    DetectionsMeta,
+    build_detections,
+    read_detections,
+    write_detections,
+)
 from spinemocap.io.track import FrameRecord, Track, make_meta, read_track, write_track
 from spinemocap.layout import kinesio_layout
 from spinemocap.pipeline import ChunkResult

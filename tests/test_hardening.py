@@ -27,7 +27,6 @@ from spinemocap.config import resolve_config
 from spinemocap.errors import EXIT_CODES, Interrupted, OutputError
 from spinemocap.io.atomic import atomic_dir, atomic_path
 from spinemocap.io.lock import output_lock
-from spinemocap.io.track import read_track
 from spinemocap.layout import TapeLayout, kinesio_layout
 from spinemocap.synth import make_capture
 from spinemocap.tracking import Progress, run_track

@@ -23,11 +23,10 @@ def demo(
     from spinemocap.cli.track_cmd import summary_lines
     from spinemocap.config import FrameRange, resolve_config
     from spinemocap.evaluation.tracks import evaluate_track, format_evaluation
+    from spinemocap.io.outputs import check_output_dir
     from spinemocap.plugin.registry import Registry
     from spinemocap.synth import make_capture
     from spinemocap.tracking import Progress, run_track
-
-    from spinemocap.io.outputs import check_output_dir
 
     if out is not None:
         check_output_dir(out, option="OUT")

@@ -80,12 +80,11 @@ def detect(
     from spinemocap.cli.progress import progress_bar
     from spinemocap.config import FrameRange
     from spinemocap.io.detections import DetectionsMeta, build_detections, write_detections
+    from spinemocap.io.outputs import check_distinct, check_output_dir, check_output_file
     from spinemocap.io.session import FrameReadError, open_session
     from spinemocap.pipeline import learn_from_session
     from spinemocap.plugin.registry import Registry
     from spinemocap.stages.detect import detect_frame
-
-    from spinemocap.io.outputs import check_distinct, check_output_dir, check_output_file
 
     if learn_colour < 0:
         raise UsageError("--learn-colour must be ≥ 0")

@@ -37,7 +37,6 @@ def train(
     """Train a tape detector and write its weights (use them with --detector NAME --weights OUT)."""
     from spinemocap.cli.detect_cmd import build_detector
     from spinemocap.cli.progress import progress_bar
-
     from spinemocap.io.outputs import check_output_file
 
     check_output_file(out, option="--out")

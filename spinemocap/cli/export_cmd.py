@@ -25,7 +25,12 @@ def check_export_outputs(outputs: list[tuple[str, Path, bool]]) -> None:
     ``(exporter, path, is_folder)``; file outputs must not be folders, folders must not be files,
     an OpenSim folder is new, empty or an earlier export, and no two outputs share a path."""
     from spinemocap.export.opensim.export import SUMMARY_FILE
-    from spinemocap.io.outputs import check_distinct, check_output_dir, check_output_file, check_replaceable_dir
+    from spinemocap.io.outputs import (
+        check_distinct,
+        check_output_dir,
+        check_output_file,
+        check_replaceable_dir,
+    )
 
     named: dict[str, Path] = {}
     folders: set[str] = set()

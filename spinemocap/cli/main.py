@@ -17,10 +17,10 @@ os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
 os.environ.setdefault("OPENCV_LOG_LEVEL", "OFF")
 os.environ.setdefault("OPENCV_VIDEOIO_DEBUG", "0")
 
-import typer  # noqa: E402
+import typer
 
-from spinemocap import __version__  # noqa: E402
-from spinemocap.errors import Interrupted, SpinemocapError, UserInterrupt  # noqa: E402
+from spinemocap import __version__
+from spinemocap.errors import Interrupted, SpinemocapError, UserInterrupt
 
 app = typer.Typer(
     name="spinemocap",

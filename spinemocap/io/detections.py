@@ -33,7 +33,13 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
 from spinemocap.errors import InputError
-from spinemocap.io._files import NpzReader, array_bytes_bound, float_array, integer_array, read_bytes_limited
+from spinemocap.io._files import (
+    NpzReader,
+    array_bytes_bound,
+    float_array,
+    integer_array,
+    read_bytes_limited,
+)
 from spinemocap.io.atomic import atomic_path
 from spinemocap.types import Dots2D, FrameDetections
 

@@ -32,7 +32,13 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from spinemocap.errors import TrackFileError
 from spinemocap.geometry import Rig
-from spinemocap.io._files import NpzReader, array_bytes_bound, float_array, integer_array, read_bytes_limited
+from spinemocap.io._files import (
+    NpzReader,
+    array_bytes_bound,
+    float_array,
+    integer_array,
+    read_bytes_limited,
+)
 from spinemocap.io.anipose_toml import rig_from_toml
 from spinemocap.io.atomic import atomic_path
 from spinemocap.io.layout_file import layout_from_json_text, layout_to_json
