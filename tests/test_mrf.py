@@ -17,13 +17,12 @@ from spinemocap.layout import kinesio_layout
 from spinemocap.optim.pbp import PbpSchedule
 from spinemocap.plugin.registry import Registry
 from spinemocap.stages.fit.checks import check_fit
-from spinemocap.types import FitFailure
 from spinemocap.stages.fit.mrf1 import Mrf1Params, mrf1_continuous, mrf1_particle_bp
 from spinemocap.stages.fit.mrf2 import mrf2_continuous
 from spinemocap.stages.fit.template import initialise_template
 from spinemocap.synth.fit_problems import BackPose, SimScenario, simulate_fit_problem
 from spinemocap.synth.observe import arc_rig
-from spinemocap.types import DotStatus
+from spinemocap.types import DotStatus, FitFailure
 
 LAYOUT = kinesio_layout(9)
 RIG = arc_rig(6, size_px=(816, 533), focal_px=1000.0)

@@ -80,6 +80,7 @@ def detect(
     from spinemocap.cli.progress import progress_bar
     from spinemocap.config import FrameRange
     from spinemocap.io.detections import DetectionsMeta, build_detections, write_detections
+    from spinemocap.io.outputs import check_distinct, check_output_dir, check_output_file
     from spinemocap.io.session import FrameReadError, open_session
     from spinemocap.pipeline import learn_from_session
     from spinemocap.plugin.registry import Registry
@@ -87,6 +88,10 @@ def detect(
 
     if learn_colour < 0:
         raise UsageError("--learn-colour must be ≥ 0")
+    check_output_file(out, option="--out")
+    if overlay is not None:
+        check_output_dir(overlay, option="--overlay")
+        check_distinct({"--out": out, "--overlay": overlay}, folders=frozenset({"--overlay"}))
     tape_options = parse_options(option, "--option")
     if weights is not None:
         tape_options["weights"] = str(weights)

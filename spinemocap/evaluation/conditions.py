@@ -245,7 +245,7 @@ def table_rows(results: list[ConditionResult]) -> list[list[str]]:
 
 def format_table(results: list[ConditionResult]) -> list[str]:
     """A plain-text table for the terminal."""
-    rows = [list(COLUMNS)] + table_rows(results)
+    rows = [list(COLUMNS), *table_rows(results)]
     widths = [max(len(r[i]) for r in rows if len(r) > i) for i in range(len(COLUMNS))]
     return ["  ".join(cell.ljust(w) if i < 2 else cell.rjust(w) for i, (cell, w) in enumerate(zip(r, widths,
                                                                                                strict=False)))

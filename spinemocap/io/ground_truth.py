@@ -53,8 +53,8 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from spinemocap._arrays import set_frozen
-from spinemocap.geometry import Rig
 from spinemocap.errors import TrackFileError
+from spinemocap.geometry import Rig
 from spinemocap.io._files import validation_message
 from spinemocap.io.atomic import write_atomic, write_text_atomic
 
