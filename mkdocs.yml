@@ -22,6 +22,7 @@ nav:
   - Edge selection: edge_selection.md
   - Model fitting: model_fitting.md
   - Tracking: tracking.md
+  - Evaluation: evaluation.md
   - Synthetic captures: synth.md
   - Comparisons: comparisons.md
   - Export (C3D, TRC, OpenSim): export.md

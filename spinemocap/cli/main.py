@@ -38,6 +38,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "spinemocap.cli.detector_cmd",
     "spinemocap.cli.track_cmd",
     "spinemocap.cli.evaluate_cmd",
+    "spinemocap.cli.annotate_cmd",
     "spinemocap.cli.inspect_cmd",
     "spinemocap.cli.demo_cmd",
     "spinemocap.cli.synth_cmd",

@@ -40,6 +40,8 @@ class Evaluation:
 
     errors_mm : (T, D) NaN where not estimated
     label_correct : (T, D) the estimate is nearer its own GT dot than any other (False if missing)
+    known : (T, D) the ground truth exists (all True for synthetic ground truth; annotations
+        cover only the dots clicked in two or more cameras); completeness counts these only
     """
 
     frames: NDArray[np.int64]
@@ -48,6 +50,7 @@ class Evaluation:
     label_correct: NDArray[np.bool_]
     views: NDArray[np.int64]
     status: NDArray[np.int8]
+    known: NDArray[np.bool_] | None = None
 
     @property
     def overall(self) -> ErrorStats:
@@ -55,7 +58,8 @@ class Evaluation:
 
     @property
     def completeness(self) -> float:
-        return float(self.estimated.mean()) if self.estimated.size else float("nan")
+        known = np.ones_like(self.estimated) if self.known is None else self.known
+        return float(self.estimated[known].mean()) if known.any() else float("nan")
 
     @property
     def label_accuracy(self) -> float:
@@ -100,11 +104,13 @@ def evaluate_positions(frames: NDArray[np.int64], positions_m: NDArray[np.float6
                        truth_m: NDArray[np.float64], views: NDArray[np.int64]) -> Evaluation:
     """Compare estimates ``(T, D, 3)`` with ground truth ``(T, D, 3)`` of the same frames and dots.
 
-    ``views (T, D)``: how many cameras saw each true dot centre.
+    ``views (T, D)``: how many cameras saw each true dot centre. Ground truth may be NaN where it
+    is unknown (annotations): those dot-frames are neither errors nor missing.
     """
     positions_m = np.asarray(positions_m, dtype=float)
     truth_m = np.asarray(truth_m, dtype=float)
-    estimated = (np.asarray(status) != DotStatus.MISSING) & np.all(np.isfinite(positions_m), axis=-1)
+    known = np.all(np.isfinite(truth_m), axis=-1)
+    estimated = (np.asarray(status) != DotStatus.MISSING) & np.all(np.isfinite(positions_m), axis=-1) & known
     errors = np.linalg.norm(positions_m - truth_m, axis=-1) * 1000.0
     errors = np.where(estimated, errors, np.nan)
     # Label check: nearest ground-truth dot of the same frame must be the dot itself.
@@ -113,7 +119,8 @@ def evaluate_positions(frames: NDArray[np.int64], positions_m: NDArray[np.float6
     nearest = np.argmin(distances, axis=-1)
     label_correct = estimated & (nearest == np.arange(positions_m.shape[1])[None, :])
     return Evaluation(np.asarray(frames, dtype=np.int64), errors, estimated, label_correct,
-                      np.asarray(views, dtype=np.int64), np.asarray(status, dtype=np.int8))
+                      np.asarray(views, dtype=np.int64), np.asarray(status, dtype=np.int8),
+                      None if known.all() else known)
 
 
 def format_evaluation(ev: Evaluation) -> list[str]:
