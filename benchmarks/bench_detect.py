@@ -12,6 +12,7 @@ predicted from the ground-truth geometry against the measured offsets, and — w
 Usage::
 
     python benchmarks/bench_detect.py --work /tmp/bench_detect [--frames 6] [--maskrcnn tape.pt]
+    python benchmarks/bench_detect.py --work /tmp/bench_detect --frames 2 --matrix   # tape colour × skin
 
 Captures are rendered into ``--work`` once and reused.
 """
@@ -39,6 +40,45 @@ CAPTURES = {
     "heavy+blur+jpeg": dict(occluders="heavy", motion_blur=True, image_format="jpg", jpeg_quality=85, seed=5),
     "train-colour": dict(occluders="none", seed=9),
 }
+
+
+TAPE_RGB = {"blue": "blue", "black": "black", "white": (0.95, 0.95, 0.95), "beige": "beige", "pink": "pink"}
+SKIN_RGB = {"light": "light", "dark": (0.25, 0.16, 0.12)}
+"""The tape-colour × skin-tone matrix (``--matrix``): white tape and very dark skin as RGB albedos."""
+
+
+def ensure_matrix_capture(work: Path, tape: str, skin: str, frames: int) -> Path:
+    from spinemocap.synth import make_capture
+
+    path = work / "matrix" / f"{tape}_{skin}"
+    if not (path / "ground_truth" / "ground_truth.json").is_file():
+        make_capture(path, preset="paper", n_frames=frames, seed=3, tape_colour=TAPE_RGB[tape],  # type: ignore[arg-type]
+                     skin_tone=SKIN_RGB[skin], overwrite=True)  # type: ignore[arg-type]
+    return path
+
+
+def matrix_rows(work: Path, frames: int) -> list[str]:
+    """Tape colour × skin tone on clean renders: per-image clustering and the learned colour."""
+    dots = CentroidDotDetector()
+    lines = ["| tape | skin | tape colour model | visible holes | recall % | precision % | median px | p95 px | "
+             "mask IoU | CPU ms/image |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for tape in TAPE_RGB:
+        for skin in SKIN_RGB:
+            session = ensure_matrix_capture(work, tape, skin, frames)
+            truth = load_ground_truth(session)
+            with open_session(session) as sess:
+                sample = [im for i in sorted({0, sess.n_frames // 2, sess.n_frames - 1}) for im in sess.read_frame(i)]
+            configs: dict[str, ClassicalTapeDetector] = {"per-image clustering": ClassicalTapeDetector()}
+            try:
+                configs["learned (unsupervised)"] = ClassicalTapeDetector().learn(sample)
+            except ValueError as exc:
+                lines.append(f"| {tape} | {skin} | learning failed: {exc} | | | | | | | |")
+            for config, detector in configs.items():
+                r, cpu_ms, _, _ = run(session, detector, dots, truth)
+                lines.append(f"| {tape} | {skin} | {config} | {r.n_visible} | {100 * r.recall:.2f} | "
+                             f"{100 * r.precision:.2f} | {r.median_error_px:.3f} | {r.p95_error_px:.3f} | "
+                             f"{r.mean_iou:.4f} | {cpu_ms:.1f} |")
+    return lines
 
 
 def ensure_capture(work: Path, name: str, frames: int) -> Path:
@@ -244,9 +284,13 @@ def main() -> None:
     parser.add_argument("--maskrcnn", type=Path, default=None, help="Mask R-CNN weights to evaluate")
     parser.add_argument("--skip", nargs="*", default=[], help="captures to skip")
     parser.add_argument("--maskrcnn-only", action="store_true", help="only the Mask R-CNN table")
+    parser.add_argument("--matrix", action="store_true", help="only the tape-colour × skin-tone table")
     args = parser.parse_args()
     cv2.setNumThreads(1)
     args.work.mkdir(parents=True, exist_ok=True)
+    if args.matrix:
+        print("\n".join(matrix_rows(args.work, args.frames)))
+        return
     sessions = {name: ensure_capture(args.work, name, args.frames) for name in CAPTURES if name not in args.skip}
     train = sessions.pop("train-colour", None)
     if args.maskrcnn_only:

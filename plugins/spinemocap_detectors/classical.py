@@ -272,7 +272,7 @@ class ClassicalTapeDetector:
         sets = [(k,) for k in range(n_clusters)] + [
             (i, j) for i in range(n_clusters) for j in range(i + 1, n_clusters) if close[i, j]]
         best: tuple[int, ...] | None = None
-        best_score = self.min_auto_holes - 1
+        best_score, best_density = self.min_auto_holes - 1, np.inf  # a tie beats only a found tape
         for members in sets:
             if fraction[list(members)].sum() < self.min_area_frac:
                 continue
@@ -284,21 +284,25 @@ class ClassicalTapeDetector:
             crop = u8(cv2.copyMakeBorder(binary[rows, cols], 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0))
             colours = u8(cv2.copyMakeBorder(small[rows, cols], 1, 1, 1, 1, cv2.BORDER_REPLICATE))
             holes, areas = hole_labels(crop, min_area_px=2, max_area_px=max_hole)
-            if len(areas) <= best_score:  # cannot win: skip the contrast and the grouping
+            if len(areas) < best_score:  # cannot win: skip the contrast and the grouping
                 continue
             perf = find_perforations(crop, colours, min_hole_px=2, max_hole_px=max_hole, contrast=self.hole_contrast,
                                      holes=(holes, areas))
             same = crop
-            cut = self._cut_to_lattice(crop, perf, label_img.size, best_score + 1)
+            cut = self._cut_to_lattice(crop, perf, label_img.size, best_score)
             if cut is not None:  # the tape merged with something of its colour: judge its lattice's part
                 perf = find_perforations(cut, colours, min_hole_px=2, max_hole_px=max_hole,
                                          contrast=self.hole_contrast)
-            for index in np.flatnonzero(self._tape_like(perf, label_img.size) & (perf.count > best_score)):
+            for index in np.flatnonzero(self._tape_like(perf, label_img.size) & (perf.count >= best_score)):
                 evidence = lattice_evidence(perf, int(index), colours, lattice_ratio=self.lattice_ratio,
                                             colour_tolerance=self.colour_tolerance, same=same)
-                if (evidence.holes > best_score and evidence.density >= self.min_lattice_density
+                # a tie goes to the denser lattice: the tape alone, not the tape and a shade of
+                # skin of nearly its colour (beige tape) with the same holes
+                better = evidence.holes > best_score or (evidence.holes == best_score
+                                                        and evidence.density > best_density)
+                if (better and evidence.density >= self.min_lattice_density
                         and evidence.surround <= self.max_surround):
-                    best, best_score = members, evidence.holes
+                    best, best_score, best_density = members, evidence.holes, evidence.density
         return (None, 0) if best is None else (np.isin(labels, best), best_score)
 
     def _cut_to_lattice(self, binary: NDArray[np.uint8], perf: Perforations, n_pixels: int,
