@@ -98,6 +98,7 @@ class _Setup:
     geo: EdgeGeometry
     visible: BoolArray  # (C, D) faces the camera, in the image (the blob term)
     vis_edge: BoolArray  # (C, E) both ends visible and clean (the image terms)
+    prior_e: FloatArray  # (E,) weight of the edge's shape terms θ5–θ8 (measured_prior_scale if both ends measured)
     image_w: FloatArray  # (C, D) image weight per dot and camera (θ_I + θ5 · visible incident edges)
     normal_e: FloatArray  # (E, 3)
     alpha_e: FloatArray  # (E, 3)
@@ -137,19 +138,36 @@ def _setup(problem: FitProblem, projector: Projector, positions: FloatArray, str
     seen = visible if image is None else visible & clean_views(image, projector, positions,
                                                                layout.dot_diameter_mm)
     vis_edge = seen[:, e[:, 0]] & seen[:, e[:, 1]]
+    spacing = float(geo.length_mm.min())
+    depth = np.maximum(projector.depth_mm(positions), 1.0)
+    gate = w.gate_fraction * spacing * focal_px(projector)[:, None] / depth
+    prior_e = _prior_weights(problem, px, visible, gate, e, w)
     image_w = w.image_weight * seen.astype(float)
-    np.add.at(image_w.T, e[:, 0], (w.theta5 * vis_edge).T)
-    np.add.at(image_w.T, e[:, 1], (w.theta5 * vis_edge).T)
+    np.add.at(image_w.T, e[:, 0], (w.theta5 * vis_edge * prior_e).T)
+    np.add.at(image_w.T, e[:, 1], (w.theta5 * vis_edge * prior_e).T)
     normal_e = edge_normals(normal, e)
     q = (geo.offset_mm[:, 1:2] * 0.5 * (tangent[e[:, 0]] + tangent[e[:, 1]])
          + geo.offset_mm[:, 0:1] * 0.5 * (cross[e[:, 0]] + cross[e[:, 1]]))
     alpha = np.cross(normal_e, q)
     alpha /= np.maximum(np.linalg.norm(alpha, axis=1, keepdims=True), 1e-12)
     local = 0.5 * (stretch[e[:, 0]] + stretch[e[:, 1]]) * geo.length_mm
-    spacing = float(geo.length_mm.min())
-    depth = np.maximum(projector.depth_mm(positions), 1.0)
-    gate = w.gate_fraction * spacing * focal_px(projector)[:, None] / depth
-    return _Setup(geo, visible, vis_edge, image_w, normal_e, alpha, local, gate, normal)
+    return _Setup(geo, visible, vis_edge, prior_e, image_w, normal_e, alpha, local, gate, normal)
+
+
+def _prior_weights(problem: FitProblem, px: FloatArray, visible: BoolArray, gate_px: FloatArray,
+                   edges: IntArray, w: Mrf2Weights) -> FloatArray:
+    """Per edge ``(E,)``: 1, or ``measured_prior_scale`` where both ends are measured (a whole-hole
+    blob, score ≥ ``measured_min_score``, in at least ``measured_views`` cameras each): there the measurements place the dots and a flat-tape
+    prior would only pull them off a back with relief."""
+    if w.measured_prior_scale == 1.0:
+        return np.ones(len(edges))
+    blobs = associate_blobs(problem, px, visible, gate_px)  # (C, D)
+    clean = np.zeros(blobs.shape, dtype=bool)
+    for c, dots in enumerate(problem.detections.dots):
+        have = blobs[c] >= 0
+        clean[c, have] = dots.score[blobs[c, have]] >= w.measured_min_score
+    measured = clean.sum(axis=0) >= w.measured_views
+    return np.where(measured[edges[:, 0]] & measured[edges[:, 1]], w.measured_prior_scale, 1.0)
 
 
 def _huber(d: FloatArray, delta: float) -> FloatArray:
@@ -216,7 +234,7 @@ class _Mrf2Objective:
             value, valid = self.image.sample(px)
         # image unary (θ_I and the θ5 dot parts) and the θ5 midpoint part
         wd = s.image_w * valid[:, :n_d]
-        wm = -2.0 * w.theta5 * s.vis_edge * valid[:, n_d:]
+        wm = -2.0 * w.theta5 * s.vis_edge * s.prior_e * valid[:, n_d:]
         energy = float(np.sum(wd * value[:, :n_d]) + np.sum(wm * value[:, n_d:]))
         # blobs
         r = px[:, :n_d] - np.nan_to_num(self.target)
@@ -233,7 +251,7 @@ class _Mrf2Objective:
         r6 = np.sum(p * s.normal_e, axis=1)
         r7 = np.sum(p * s.alpha_e, axis=1)
         r8 = length - s.local_e
-        energy += float(np.sum(w.theta6 * r6**2 + w.theta7 * r7**2 + w.theta8 * r8**2))
+        energy += float(np.sum(s.prior_e * (w.theta6 * r6**2 + w.theta7 * r7**2 + w.theta8 * r8**2)))
         if not derivatives:
             return energy, None, None
         jt = np.swapaxes(jac, -1, -2)  # (C, P, 3, 2)
@@ -255,8 +273,9 @@ class _Mrf2Objective:
         h_e[:, :3, :3] = h_e[:, :3, 3:] = h_e[:, 3:, :3] = h_e[:, 3:, 3:] = hm
         for th, res, jv in ((w.theta6, r6, s.normal_e), (w.theta7, r7, s.alpha_e), (w.theta8, r8, unit)):
             j = np.concatenate([jv, -jv], axis=1)  # (E, 6)
-            g_e += 2.0 * th * res[:, None] * j
-            h_e += 2.0 * th * j[:, :, None] * j[:, None, :]
+            th_e = th * s.prior_e
+            g_e += 2.0 * (th_e * res)[:, None] * j
+            h_e += 2.0 * th_e[:, None, None] * j[:, :, None] * j[:, None, :]
         grad += scatter_gradient(self.n, self.index_e, g_e)
         hess += scatter_hessian(self.n, self.index_e, h_e)
         return energy, grad, hess
@@ -376,7 +395,7 @@ class _Mrf2Model:
                 px = 0.5 * (ps_all[c, on][:, :, None, :] + pt_all[c, on][:, None, :, :])  # (M', P, Q, 2)
                 mid[on] += values_at(self.image, np.broadcast_to(c[:, None, None], px.shape[:-1]), px)
             out -= 2.0 * w.theta5 * mid
-        return out
+        return out * s.prior_e[edge_index, None, None]
 
     def proposals(self, best: FloatArray, rng: np.random.Generator) -> FloatArray:
         # the point of each nearby blob's ray closest to the current best state
