@@ -50,6 +50,7 @@ from spinemocap.optim.lm import (
 from spinemocap.optim.pbp import ParticleBP, PbpSchedule
 from spinemocap.stages.fit.frames import local_frames
 from spinemocap.stages.fit.image_cost import ImageCost, build_image_cost, values_at
+from spinemocap.stages.fit.measured import MeasuredDots, measure_dots, relief_steps
 from spinemocap.stages.fit.problem import EdgeGeometry, FitProblem, edge_geometry, edge_normals
 from spinemocap.stages.fit.weights import Mrf2Weights
 
@@ -101,6 +102,7 @@ class _Setup:
     prior_e: FloatArray  # (E,) weight of the edge's shape terms θ5–θ8 (measured_prior_scale if both ends measured)
     image_w: FloatArray  # (C, D) image weight per dot and camera (θ_I + θ5 · visible incident edges)
     normal_e: FloatArray  # (E, 3)
+    step_e: FloatArray  # (E,) θ6's target h_st: the measured relief's step along n_st (0 = flat tape)
     alpha_e: FloatArray  # (E, 3)
     local_e: FloatArray  # (E,) d_st
     gate_px: FloatArray  # (C, D)
@@ -125,49 +127,54 @@ def clean_views(image: ImageCost, projector: Projector, positions: FloatArray, d
     return clean | ~image.usable[:, None]
 
 
+def _views(problem: FitProblem, projector: Projector, positions: FloatArray,
+           w: Mrf2Weights) -> tuple[tuple[FloatArray, FloatArray, FloatArray], BoolArray, FloatArray]:
+    """Local frames ``(T, B, n)``, visibility ``(C, D)`` and blob gate ``(C, D)`` px of ``positions``."""
+    towards = np.mean(projector.centres_mm, axis=0) - positions.mean(axis=0)
+    frames = local_frames(positions, problem.layout, towards / np.linalg.norm(towards))
+    px = projector.project(positions)
+    cos = projector.view_cosines(positions, frames[2])
+    visible = (cos > np.cos(np.deg2rad(w.max_view_angle_deg))) & projector.in_image(px, 2.0)
+    spacing = float(edge_geometry(problem.layout, solid_only=True).length_mm.min())
+    depth = np.maximum(projector.depth_mm(positions), 1.0)
+    gate = w.gate_fraction * spacing * focal_px(projector)[:, None] / depth
+    return frames, visible, gate
+
+
+def measure(problem: FitProblem, projector: Projector, positions: FloatArray, w: Mrf2Weights) -> MeasuredDots:
+    """The measured dots (:func:`~spinemocap.stages.fit.measured.measure_dots`) of the blobs
+    associated with ``positions (D, 3)`` mm (MRF1's result)."""
+    if w.measured_residual_ratio <= 0:
+        return MeasuredDots.none(len(positions))
+    _, visible, gate = _views(problem, projector, positions, w)
+    blobs = associate_blobs(problem, projector.project(positions), visible, gate)
+    return measure_dots(problem, projector, blobs, w)
+
+
 def _setup(problem: FitProblem, projector: Projector, positions: FloatArray, stretch: FloatArray,
-           w: Mrf2Weights, image: ImageCost | None = None) -> _Setup:
+           w: Mrf2Weights, image: ImageCost | None = None, measured: MeasuredDots | None = None) -> _Setup:
     layout = problem.layout
     geo = edge_geometry(layout, solid_only=True)
-    towards = np.mean(projector.centres_mm, axis=0) - positions.mean(axis=0)
-    tangent, cross, normal = local_frames(positions, layout, towards / np.linalg.norm(towards))
-    px = projector.project(positions)
-    cos = projector.view_cosines(positions, normal)
-    visible = (cos > np.cos(np.deg2rad(w.max_view_angle_deg))) & projector.in_image(px, 2.0)
+    (tangent, cross, normal), visible, gate = _views(problem, projector, positions, w)
     e = geo.edges
     seen = visible if image is None else visible & clean_views(image, projector, positions,
                                                                layout.dot_diameter_mm)
     vis_edge = seen[:, e[:, 0]] & seen[:, e[:, 1]]
-    spacing = float(geo.length_mm.min())
-    depth = np.maximum(projector.depth_mm(positions), 1.0)
-    gate = w.gate_fraction * spacing * focal_px(projector)[:, None] / depth
-    prior_e = _prior_weights(problem, px, visible, gate, e, w)
-    image_w = w.image_weight * seen.astype(float)
-    np.add.at(image_w.T, e[:, 0], (w.theta5 * vis_edge * prior_e).T)
-    np.add.at(image_w.T, e[:, 1], (w.theta5 * vis_edge * prior_e).T)
     normal_e = edge_normals(normal, e)
     q = (geo.offset_mm[:, 1:2] * 0.5 * (tangent[e[:, 0]] + tangent[e[:, 1]])
          + geo.offset_mm[:, 0:1] * 0.5 * (cross[e[:, 0]] + cross[e[:, 1]]))
     alpha = np.cross(normal_e, q)
     alpha /= np.maximum(np.linalg.norm(alpha, axis=1, keepdims=True), 1e-12)
     local = 0.5 * (stretch[e[:, 0]] + stretch[e[:, 1]]) * geo.length_mm
-    return _Setup(geo, visible, vis_edge, prior_e, image_w, normal_e, alpha, local, gate, normal)
-
-
-def _prior_weights(problem: FitProblem, px: FloatArray, visible: BoolArray, gate_px: FloatArray,
-                   edges: IntArray, w: Mrf2Weights) -> FloatArray:
-    """Per edge ``(E,)``: 1, or ``measured_prior_scale`` where both ends are measured (a whole-hole
-    blob, score ≥ ``measured_min_score``, in at least ``measured_views`` cameras each): there the measurements place the dots and a flat-tape
-    prior would only pull them off a back with relief."""
-    if w.measured_prior_scale == 1.0:
-        return np.ones(len(edges))
-    blobs = associate_blobs(problem, px, visible, gate_px)  # (C, D)
-    clean = np.zeros(blobs.shape, dtype=bool)
-    for c, dots in enumerate(problem.detections.dots):
-        have = blobs[c] >= 0
-        clean[c, have] = dots.score[blobs[c, have]] >= w.measured_min_score
-    measured = clean.sum(axis=0) >= w.measured_views
-    return np.where(measured[edges[:, 0]] & measured[edges[:, 1]], w.measured_prior_scale, 1.0)
+    prior_e = np.ones(len(e))
+    step = np.zeros(len(e))
+    if measured is not None:
+        step, _ = relief_steps(measured, geo, layout.xy_mm, normal_e, w.relief_window_mm)
+        prior_e[measured.measured[e[:, 0]] & measured.measured[e[:, 1]]] = w.measured_prior_scale
+    image_w = w.image_weight * seen.astype(float)
+    np.add.at(image_w.T, e[:, 0], (w.theta5 * vis_edge * prior_e).T)
+    np.add.at(image_w.T, e[:, 1], (w.theta5 * vis_edge * prior_e).T)
+    return _Setup(geo, visible, vis_edge, prior_e, image_w, normal_e, step, alpha, local, gate, normal)
 
 
 def _huber(d: FloatArray, delta: float) -> FloatArray:
@@ -248,7 +255,7 @@ class _Mrf2Objective:
         # geometry
         p = x[e[:, 0]] - x[e[:, 1]]
         length = np.sqrt(np.sum(p * p, axis=1))
-        r6 = np.sum(p * s.normal_e, axis=1)
+        r6 = np.sum(p * s.normal_e, axis=1) - s.step_e
         r7 = np.sum(p * s.alpha_e, axis=1)
         r8 = length - s.local_e
         energy += float(np.sum(s.prior_e * (w.theta6 * r6**2 + w.theta7 * r7**2 + w.theta8 * r8**2)))
@@ -298,9 +305,11 @@ def mrf2_continuous(problem: FitProblem, positions_mm: FloatArray, stretch: Floa
     w = params.weights
     projector = Projector.of(problem.rig) if projector is None else projector
     x = np.asarray(positions_mm, dtype=float).copy()
-    s = _setup(problem, projector, x, stretch, w)
+    measured = measure(problem, projector, x, w)
+    x = measured.start(x)
+    s = _setup(problem, projector, x, stretch, w, measured=measured)
     image = build_image_cost(problem, projector, x, s.visible) if image is None else image
-    s = _setup(problem, projector, x, stretch, w, image)
+    s = _setup(problem, projector, x, stretch, w, image, measured)
     previous: IntArray | None = None
     moved = np.inf
     energy = float("nan")
@@ -316,7 +325,7 @@ def mrf2_continuous(problem: FitProblem, positions_mm: FloatArray, stretch: Floa
         moved = float(np.max(np.linalg.norm(new - x, axis=1)))
         x, energy, normals = new, result.energy, s.normals
         if round_no + 1 < params.rounds:
-            s = _setup(problem, projector, x, stretch, w, image)
+            s = _setup(problem, projector, x, stretch, w, image, measured)
             previous = blobs
     # the energy of the final state under the last round's association and frames
     return Mrf2Result(x, normals, s.visible, {"mrf2": energy})
@@ -377,8 +386,10 @@ class _Mrf2Model:
         sq = np.sum(a * a, axis=2)[:, :, None] + np.sum(b * b, axis=2)[:, None, :] - 2.0 * (a @ np.swapaxes(b, 1, 2))
         length = np.sqrt(np.maximum(sq, 0.0))
         out = w.theta8 * (length - s.local_e[edge_index, None, None]) ** 2
-        for th, vec in ((w.theta6, s.normal_e[edge_index]), (w.theta7, s.alpha_e[edge_index])):
+        for th, vec, target in ((w.theta6, s.normal_e[edge_index], s.step_e[edge_index]),
+                                (w.theta7, s.alpha_e[edge_index], 0.0 * s.step_e[edge_index])):
             proj = np.sum(a * vec[:, None], axis=2)[:, :, None] - np.sum(b * vec[:, None], axis=2)[:, None, :]
+            proj -= target[:, None, None]
             out += th * proj * proj
         if w.theta5 > 0:
             # midpoint pixel: the mean of the endpoints' pixels (as in the continuous objective),
@@ -425,9 +436,11 @@ def mrf2_particle_bp(problem: FitProblem, positions_mm: FloatArray, stretch: Flo
     w = params.weights
     projector = Projector.of(problem.rig) if projector is None else projector
     start = np.asarray(positions_mm, dtype=float)
-    s = _setup(problem, projector, start, stretch, w)
+    measured = measure(problem, projector, start, w)
+    start = measured.start(start)
+    s = _setup(problem, projector, start, stretch, w, measured=measured)
     image = build_image_cost(problem, projector, start, s.visible) if image is None else image
-    s = _setup(problem, projector, start, stretch, w, image)
+    s = _setup(problem, projector, start, stretch, w, image, measured)
     model = _Mrf2Model(problem, projector, image, s, start, w)
     rng = np.random.default_rng(params.seed)
     n, p = len(start), params.particles
@@ -435,6 +448,6 @@ def mrf2_particle_bp(problem: FitProblem, positions_mm: FloatArray, stretch: Flo
     parts[:, 1:] += rng.normal(0.0, 0.7, (n, p - 1, 3))
     bp = ParticleBP(model, parts, params.schedule, rng)
     best, _ = bp.run()
-    s = _setup(problem, projector, best, stretch, w, image)
+    s = _setup(problem, projector, best, stretch, w, image, measured)
     energies = mrf2_energy(problem, projector, image, best, stretch, w, s)
     return Mrf2Result(best, s.normals, s.visible, energies)

@@ -70,13 +70,18 @@ class Mrf2Weights:
     theta5 : midpoint term. Default 0.5.  theta6 : normal. Default 0.1.
     theta7 : direction. Default 0.1.  theta8 : target (local) length. Default 0.2.
     max_view_angle_deg : cameras farther than this from a dot's normal do not count. Default 80.
-    measured_prior_scale : the shape terms θ5–θ8 of an edge whose two dots are both measured
-        (a blob in ≥ ``measured_views`` cameras each) are scaled by this (1 = a flat-tape prior
-        everywhere). The measurements place such dots; the priors carry the dots seen by fewer
-        cameras and keep the labels right.
-    measured_views : cameras with a whole-hole blob that make a dot measured. Default 2.
-    measured_min_score : blob score that counts as a whole hole (partly hidden holes are placed
-        less exactly). Default 0.9.
+    measured_views : blobs (cameras) a dot needs to be measured (docs/model_fitting.md#measured-dots).
+        Default 2.
+    measured_residual_ratio : a dot is measured when its blobs' triangulation has a
+        dof-normalised reprojection residual at most this times the frame's median one. Default 3;
+        0 = no dot is measured (the flat-tape geometry everywhere, as before issue 15).
+    measured_floor_px : floor of that median: the blob-centre noise of real images (rendered blobs
+        agree to ~0.02 px, so without a floor a hole on a slope, 0.3 px off, would not count). Default 0.25.
+    relief_window_mm : θ6's target on an edge is the median step along the normal of the measured
+        edges of its class within this distance along the tape. Default 40 (± two rows of
+        ``kinesio-5cm``); 0 = the flat tape (target 0).
+    measured_prior_scale : scale of the shape terms θ5–θ8 on edges between two measured dots.
+        Default 1.
     """
 
     image_weight: float = 2.0
@@ -89,9 +94,11 @@ class Mrf2Weights:
     theta7: float = 0.1
     theta8: float = 0.2
     max_view_angle_deg: float = 80.0
-    measured_prior_scale: float = 1.0
     measured_views: int = 2
-    measured_min_score: float = 0.9
+    measured_residual_ratio: float = 3.0
+    measured_floor_px: float = 0.25
+    relief_window_mm: float = 100.0
+    measured_prior_scale: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("image_weight", "blob_weight", "theta5", "theta6", "theta7", "theta8"):
@@ -99,7 +106,9 @@ class Mrf2Weights:
                 raise ValueError(f"{name} must be ≥ 0, got {getattr(self, name)}")
         if not 0.0 <= self.measured_prior_scale <= 1.0:
             raise ValueError(f"measured_prior_scale must be in [0, 1], got {self.measured_prior_scale}")
-        if self.measured_views < 1:
-            raise ValueError(f"measured_views must be ≥ 1, got {self.measured_views}")
+        if self.measured_views < 2:
+            raise ValueError(f"measured_views must be ≥ 2, got {self.measured_views}")
+        if not (self.measured_residual_ratio >= 0 and self.measured_floor_px > 0):
+            raise ValueError("measured_residual_ratio must be ≥ 0 and measured_floor_px positive")
         if not (self.blob_huber_px > 0 and self.gate_fraction > 0):
             raise ValueError("blob_huber_px and gate_fraction must be positive")
