@@ -43,7 +43,7 @@ REFERENCE: dict[str, Any] = {
     "lighting": "studio", "motion_blur": True, "exposure_ms": 1.0, "noise_scale": 1.0, "image_format": "jpg",
     "jpeg_quality": 92, "video": False, "calibration_error_px": 0.3, "tape_stretch": 0.05, "skin_slide_mm": 3.0,
     "occluders": "none", "n_cams": None, "rate_hz": None, "rolling_shutter_ms": 0.0, "desync_ms": 0.0,
-    "start_s": 0.0, "video_codec": "mp4v", "video_bitrate_mbps": None,
+    "start_s": 0.0, "video_codec": "mp4v", "video_bitrate_mbps": None, "furrow_mm": None,
 }
 
 
@@ -66,6 +66,7 @@ class Condition:
 _BEND = {"start_s": 1.5}  # the deepest part of the bends
 CONDITIONS: tuple[Condition, ...] = (
     Condition("reference", "reference", quick=True),
+    Condition("reference-relief", "reference", {"furrow_mm": 9.0}, quick=True),
     Condition("skin-fitzpatrick-1", "skin", {"skin_tone": "fitzpatrick-1"}),
     Condition("skin-fitzpatrick-6", "skin", {"skin_tone": "fitzpatrick-6"}, quick=True),
     Condition("tape-black", "tape", {"tape_colour": "black"}, quick=True),
