@@ -8,7 +8,7 @@ the hole would bias the image terms) and ``I_c`` the image cost of :mod:`spinemo
 
     E = Σ_s Σ_c [ V_cs K_cs θ_I I_c(Φ_c(x_s)) + V_cs θ_b ρ(‖Φ_c(x_s) − b_cs‖) ]
       + Σ_st [ θ5 Σ_c U_cst (I_c(Φ_c(x_s)) + I_c(Φ_c(x_t)) − 2 I_c(Φ_c(m_st)))
-               + θ6 ⟨p_st, n_st⟩² + θ7 ⟨p_st, α_st⟩² + θ8 (‖p_st‖ − d_st)² ]
+               + θ6 (⟨p_st, n_st⟩ − h_st)² + θ7 ⟨p_st, α_st⟩² + θ8 (‖p_st‖ − d_st)² ]
 
 * ``b_cs`` is the 2D blob of camera ``c`` nearest to ``Φ_c(x_s)``, its term weighted by the blob's
   quality score to the power ``blob_score_power``; ``ρ`` is the Huber function
@@ -21,8 +21,12 @@ the hole would bias the image terms) and ``I_c`` the image cost of :mod:`spinemo
   mapped into the current local frame (``Δy T + Δx B``), so θ7 penalises a turn of the edge
   within the tape plane; ``d_st = ½ (d_s + d_t) L_st`` the local distance from MRF1.
 
+* ``h_st`` the step along the normal that the measured dots' relief takes across the edge
+  (:mod:`spinemocap.stages.fit.measured`; 0 where nothing nearby is measured: the flat tape).
+
+Measured dots (≥ 2 blobs whose triangulation agrees with them) start at their triangulations.
 Frames (``T``, ``B``, ``n``) and visibilities are taken from the starting configuration (MRF1's
-result) and refreshed between rounds. Two optimisers minimise it:
+result with the measured dots moved) and refreshed between rounds. Two optimisers minimise it:
 
 * :func:`mrf2_continuous` — Levenberg–Marquardt (image terms with their Hessian's positive part,
   Gauss–Newton elsewhere); the blob association is one blob per dot and camera (Hungarian) inside
