@@ -8,7 +8,7 @@ the hole would bias the image terms) and ``I_c`` the image cost of :mod:`spinemo
 
     E = Σ_s Σ_c [ V_cs K_cs θ_I I_c(Φ_c(x_s)) + V_cs θ_b ρ(‖Φ_c(x_s) − b_cs‖) ]
       + Σ_st [ θ5 Σ_c U_cst (I_c(Φ_c(x_s)) + I_c(Φ_c(x_t)) − 2 I_c(Φ_c(m_st)))
-               + θ6 ⟨p_st, n_st⟩² + θ7 ⟨p_st, α_st⟩² + θ8 (‖p_st‖ − d_st)² ]
+               + θ6 (⟨p_st, n_st⟩ − h_st)² + θ7 ⟨p_st, α_st⟩² + θ8 (‖p_st‖ − d_st)² ]
 
 * ``b_cs`` is the 2D blob of camera ``c`` nearest to ``Φ_c(x_s)``, its term weighted by the blob's
   quality score to the power ``blob_score_power``; ``ρ`` is the Huber function
@@ -21,8 +21,12 @@ the hole would bias the image terms) and ``I_c`` the image cost of :mod:`spinemo
   mapped into the current local frame (``Δy T + Δx B``), so θ7 penalises a turn of the edge
   within the tape plane; ``d_st = ½ (d_s + d_t) L_st`` the local distance from MRF1.
 
+* ``h_st`` the step along the normal that the measured dots' relief takes across the edge
+  (:mod:`spinemocap.stages.fit.measured`; 0 where nothing nearby is measured: the flat tape).
+
+Measured dots (≥ 2 blobs whose triangulation agrees with them) start at their triangulations.
 Frames (``T``, ``B``, ``n``) and visibilities are taken from the starting configuration (MRF1's
-result) and refreshed between rounds. Two optimisers minimise it:
+result with the measured dots moved) and refreshed between rounds. Two optimisers minimise it:
 
 * :func:`mrf2_continuous` — Levenberg–Marquardt (image terms with their Hessian's positive part,
   Gauss–Newton elsewhere); the blob association is one blob per dot and camera (Hungarian) inside
@@ -50,6 +54,7 @@ from spinemocap.optim.lm import (
 from spinemocap.optim.pbp import ParticleBP, PbpSchedule
 from spinemocap.stages.fit.frames import local_frames
 from spinemocap.stages.fit.image_cost import ImageCost, build_image_cost, values_at
+from spinemocap.stages.fit.measured import MeasuredDots, measure_dots, relief_steps
 from spinemocap.stages.fit.problem import EdgeGeometry, FitProblem, edge_geometry, edge_normals
 from spinemocap.stages.fit.weights import Mrf2Weights
 
@@ -98,8 +103,10 @@ class _Setup:
     geo: EdgeGeometry
     visible: BoolArray  # (C, D) faces the camera, in the image (the blob term)
     vis_edge: BoolArray  # (C, E) both ends visible and clean (the image terms)
+    prior_e: FloatArray  # (E,) weight of the edge's shape terms θ5–θ8 (measured_prior_scale if both ends measured)
     image_w: FloatArray  # (C, D) image weight per dot and camera (θ_I + θ5 · visible incident edges)
     normal_e: FloatArray  # (E, 3)
+    step_e: FloatArray  # (E,) θ6's target h_st: the measured relief's step along n_st (0 = flat tape)
     alpha_e: FloatArray  # (E, 3)
     local_e: FloatArray  # (E,) d_st
     gate_px: FloatArray  # (C, D)
@@ -124,32 +131,54 @@ def clean_views(image: ImageCost, projector: Projector, positions: FloatArray, d
     return clean | ~image.usable[:, None]
 
 
+def _views(problem: FitProblem, projector: Projector, positions: FloatArray,
+           w: Mrf2Weights) -> tuple[tuple[FloatArray, FloatArray, FloatArray], BoolArray, FloatArray]:
+    """Local frames ``(T, B, n)``, visibility ``(C, D)`` and blob gate ``(C, D)`` px of ``positions``."""
+    towards = np.mean(projector.centres_mm, axis=0) - positions.mean(axis=0)
+    frames = local_frames(positions, problem.layout, towards / np.linalg.norm(towards))
+    px = projector.project(positions)
+    cos = projector.view_cosines(positions, frames[2])
+    visible = (cos > np.cos(np.deg2rad(w.max_view_angle_deg))) & projector.in_image(px, 2.0)
+    spacing = float(edge_geometry(problem.layout, solid_only=True).length_mm.min())
+    depth = np.maximum(projector.depth_mm(positions), 1.0)
+    gate = w.gate_fraction * spacing * focal_px(projector)[:, None] / depth
+    return frames, visible, gate
+
+
+def measure(problem: FitProblem, projector: Projector, positions: FloatArray, w: Mrf2Weights) -> MeasuredDots:
+    """The measured dots (:func:`~spinemocap.stages.fit.measured.measure_dots`) of the blobs
+    associated with ``positions (D, 3)`` mm (MRF1's result)."""
+    if w.measured_residual_ratio <= 0:
+        return MeasuredDots.none(len(positions))
+    _, visible, gate = _views(problem, projector, positions, w)
+    blobs = associate_blobs(problem, projector.project(positions), visible, gate)
+    return measure_dots(problem, projector, blobs, w)
+
+
 def _setup(problem: FitProblem, projector: Projector, positions: FloatArray, stretch: FloatArray,
-           w: Mrf2Weights, image: ImageCost | None = None) -> _Setup:
+           w: Mrf2Weights, image: ImageCost | None = None, measured: MeasuredDots | None = None) -> _Setup:
     layout = problem.layout
     geo = edge_geometry(layout, solid_only=True)
-    towards = np.mean(projector.centres_mm, axis=0) - positions.mean(axis=0)
-    tangent, cross, normal = local_frames(positions, layout, towards / np.linalg.norm(towards))
-    px = projector.project(positions)
-    cos = projector.view_cosines(positions, normal)
-    visible = (cos > np.cos(np.deg2rad(w.max_view_angle_deg))) & projector.in_image(px, 2.0)
+    (tangent, cross, normal), visible, gate = _views(problem, projector, positions, w)
     e = geo.edges
     seen = visible if image is None else visible & clean_views(image, projector, positions,
                                                                layout.dot_diameter_mm)
     vis_edge = seen[:, e[:, 0]] & seen[:, e[:, 1]]
-    image_w = w.image_weight * seen.astype(float)
-    np.add.at(image_w.T, e[:, 0], (w.theta5 * vis_edge).T)
-    np.add.at(image_w.T, e[:, 1], (w.theta5 * vis_edge).T)
     normal_e = edge_normals(normal, e)
     q = (geo.offset_mm[:, 1:2] * 0.5 * (tangent[e[:, 0]] + tangent[e[:, 1]])
          + geo.offset_mm[:, 0:1] * 0.5 * (cross[e[:, 0]] + cross[e[:, 1]]))
     alpha = np.cross(normal_e, q)
     alpha /= np.maximum(np.linalg.norm(alpha, axis=1, keepdims=True), 1e-12)
     local = 0.5 * (stretch[e[:, 0]] + stretch[e[:, 1]]) * geo.length_mm
-    spacing = float(geo.length_mm.min())
-    depth = np.maximum(projector.depth_mm(positions), 1.0)
-    gate = w.gate_fraction * spacing * focal_px(projector)[:, None] / depth
-    return _Setup(geo, visible, vis_edge, image_w, normal_e, alpha, local, gate, normal)
+    prior_e = np.ones(len(e))
+    step = np.zeros(len(e))
+    if measured is not None:
+        step, _ = relief_steps(measured, geo, layout.xy_mm, normal_e, w.relief_window_mm)
+        prior_e[measured.measured[e[:, 0]] & measured.measured[e[:, 1]]] = w.measured_prior_scale
+    image_w = w.image_weight * seen.astype(float)
+    np.add.at(image_w.T, e[:, 0], (w.theta5 * vis_edge * prior_e).T)
+    np.add.at(image_w.T, e[:, 1], (w.theta5 * vis_edge * prior_e).T)
+    return _Setup(geo, visible, vis_edge, prior_e, image_w, normal_e, step, alpha, local, gate, normal)
 
 
 def _huber(d: FloatArray, delta: float) -> FloatArray:
@@ -216,7 +245,7 @@ class _Mrf2Objective:
             value, valid = self.image.sample(px)
         # image unary (θ_I and the θ5 dot parts) and the θ5 midpoint part
         wd = s.image_w * valid[:, :n_d]
-        wm = -2.0 * w.theta5 * s.vis_edge * valid[:, n_d:]
+        wm = -2.0 * w.theta5 * s.vis_edge * s.prior_e * valid[:, n_d:]
         energy = float(np.sum(wd * value[:, :n_d]) + np.sum(wm * value[:, n_d:]))
         # blobs
         r = px[:, :n_d] - np.nan_to_num(self.target)
@@ -230,10 +259,10 @@ class _Mrf2Objective:
         # geometry
         p = x[e[:, 0]] - x[e[:, 1]]
         length = np.sqrt(np.sum(p * p, axis=1))
-        r6 = np.sum(p * s.normal_e, axis=1)
+        r6 = np.sum(p * s.normal_e, axis=1) - s.step_e
         r7 = np.sum(p * s.alpha_e, axis=1)
         r8 = length - s.local_e
-        energy += float(np.sum(w.theta6 * r6**2 + w.theta7 * r7**2 + w.theta8 * r8**2))
+        energy += float(np.sum(s.prior_e * (w.theta6 * r6**2 + w.theta7 * r7**2 + w.theta8 * r8**2)))
         if not derivatives:
             return energy, None, None
         jt = np.swapaxes(jac, -1, -2)  # (C, P, 3, 2)
@@ -255,8 +284,9 @@ class _Mrf2Objective:
         h_e[:, :3, :3] = h_e[:, :3, 3:] = h_e[:, 3:, :3] = h_e[:, 3:, 3:] = hm
         for th, res, jv in ((w.theta6, r6, s.normal_e), (w.theta7, r7, s.alpha_e), (w.theta8, r8, unit)):
             j = np.concatenate([jv, -jv], axis=1)  # (E, 6)
-            g_e += 2.0 * th * res[:, None] * j
-            h_e += 2.0 * th * j[:, :, None] * j[:, None, :]
+            th_e = th * s.prior_e
+            g_e += 2.0 * (th_e * res)[:, None] * j
+            h_e += 2.0 * th_e[:, None, None] * j[:, :, None] * j[:, None, :]
         grad += scatter_gradient(self.n, self.index_e, g_e)
         hess += scatter_hessian(self.n, self.index_e, h_e)
         return energy, grad, hess
@@ -279,9 +309,11 @@ def mrf2_continuous(problem: FitProblem, positions_mm: FloatArray, stretch: Floa
     w = params.weights
     projector = Projector.of(problem.rig) if projector is None else projector
     x = np.asarray(positions_mm, dtype=float).copy()
-    s = _setup(problem, projector, x, stretch, w)
+    measured = measure(problem, projector, x, w)
+    x = measured.start(x)
+    s = _setup(problem, projector, x, stretch, w, measured=measured)
     image = build_image_cost(problem, projector, x, s.visible) if image is None else image
-    s = _setup(problem, projector, x, stretch, w, image)
+    s = _setup(problem, projector, x, stretch, w, image, measured)
     previous: IntArray | None = None
     moved = np.inf
     energy = float("nan")
@@ -297,7 +329,7 @@ def mrf2_continuous(problem: FitProblem, positions_mm: FloatArray, stretch: Floa
         moved = float(np.max(np.linalg.norm(new - x, axis=1)))
         x, energy, normals = new, result.energy, s.normals
         if round_no + 1 < params.rounds:
-            s = _setup(problem, projector, x, stretch, w, image)
+            s = _setup(problem, projector, x, stretch, w, image, measured)
             previous = blobs
     # the energy of the final state under the last round's association and frames
     return Mrf2Result(x, normals, s.visible, {"mrf2": energy})
@@ -358,8 +390,10 @@ class _Mrf2Model:
         sq = np.sum(a * a, axis=2)[:, :, None] + np.sum(b * b, axis=2)[:, None, :] - 2.0 * (a @ np.swapaxes(b, 1, 2))
         length = np.sqrt(np.maximum(sq, 0.0))
         out = w.theta8 * (length - s.local_e[edge_index, None, None]) ** 2
-        for th, vec in ((w.theta6, s.normal_e[edge_index]), (w.theta7, s.alpha_e[edge_index])):
+        for th, vec, target in ((w.theta6, s.normal_e[edge_index], s.step_e[edge_index]),
+                                (w.theta7, s.alpha_e[edge_index], 0.0 * s.step_e[edge_index])):
             proj = np.sum(a * vec[:, None], axis=2)[:, :, None] - np.sum(b * vec[:, None], axis=2)[:, None, :]
+            proj -= target[:, None, None]
             out += th * proj * proj
         if w.theta5 > 0:
             # midpoint pixel: the mean of the endpoints' pixels (as in the continuous objective),
@@ -376,7 +410,7 @@ class _Mrf2Model:
                 px = 0.5 * (ps_all[c, on][:, :, None, :] + pt_all[c, on][:, None, :, :])  # (M', P, Q, 2)
                 mid[on] += values_at(self.image, np.broadcast_to(c[:, None, None], px.shape[:-1]), px)
             out -= 2.0 * w.theta5 * mid
-        return out
+        return out * s.prior_e[edge_index, None, None]
 
     def proposals(self, best: FloatArray, rng: np.random.Generator) -> FloatArray:
         # the point of each nearby blob's ray closest to the current best state
@@ -406,9 +440,11 @@ def mrf2_particle_bp(problem: FitProblem, positions_mm: FloatArray, stretch: Flo
     w = params.weights
     projector = Projector.of(problem.rig) if projector is None else projector
     start = np.asarray(positions_mm, dtype=float)
-    s = _setup(problem, projector, start, stretch, w)
+    measured = measure(problem, projector, start, w)
+    start = measured.start(start)
+    s = _setup(problem, projector, start, stretch, w, measured=measured)
     image = build_image_cost(problem, projector, start, s.visible) if image is None else image
-    s = _setup(problem, projector, start, stretch, w, image)
+    s = _setup(problem, projector, start, stretch, w, image, measured)
     model = _Mrf2Model(problem, projector, image, s, start, w)
     rng = np.random.default_rng(params.seed)
     n, p = len(start), params.particles
@@ -416,6 +452,6 @@ def mrf2_particle_bp(problem: FitProblem, positions_mm: FloatArray, stretch: Flo
     parts[:, 1:] += rng.normal(0.0, 0.7, (n, p - 1, 3))
     bp = ParticleBP(model, parts, params.schedule, rng)
     best, _ = bp.run()
-    s = _setup(problem, projector, best, stretch, w, image)
+    s = _setup(problem, projector, best, stretch, w, image, measured)
     energies = mrf2_energy(problem, projector, image, best, stretch, w, s)
     return Mrf2Result(best, s.normals, s.visible, energies)
