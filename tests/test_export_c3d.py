@@ -98,6 +98,7 @@ def test_fourth_word_is_the_standard_one(tmp_path: Path) -> None:
     assert struct.unpack_from("<f", raw, 12)[0] == pytest.approx(-0.1)  # header scale = POINT:SCALE
 
 
+@pytest.mark.skipif(not LAB_FILE.is_file(), reason=f"the lab C3D is not beside the checkout: {LAB_FILE}")
 def test_parameter_groups_resemble_a_lab_file(tmp_path: Path) -> None:
     traj, layout = sample(n_frames=12)
     ours = ezc3d.c3d(str(write_c3d(traj, tmp_path / "p.c3d", layout=layout, subject="S01")))["parameters"]

@@ -210,6 +210,7 @@ def short(trial: SyntheticSpineTrial, n: int) -> Trajectories:
     return select_frames(trial.trajectories, 0, n)
 
 
+@pytest.mark.skipif(not CHRISTOPHY.is_file(), reason=f"the third-party model is not beside the checkout: {CHRISTOPHY}")
 def test_christophy_model_with_coupled_coordinates(trial: SyntheticSpineTrial, tmp_path: Path) -> None:
     result = export_opensim(short(trial, 25), tmp_path, LAYOUT, OpenSimOptions(model_path=CHRISTOPHY, reference=(0, 20),
                                                                                plots=False))
@@ -231,6 +232,7 @@ def test_christophy_model_with_coupled_coordinates(trial: SyntheticSpineTrial, t
     assert np.all(np.sign(fe) == np.sign(fe[0]))
 
 
+@pytest.mark.skipif(not POSE2SIM.is_file(), reason=f"the third-party model is not beside the checkout: {POSE2SIM}")
 def test_pose2sim_full_body_model(trial: SyntheticSpineTrial, tmp_path: Path) -> None:
     result = export_opensim(short(trial, 8), tmp_path, LAYOUT, OpenSimOptions(model_path=POSE2SIM, reference=(0, 8),
                                                                               plots=False))
