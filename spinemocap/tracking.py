@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from spinemocap.config import TrackConfig
-from spinemocap.errors import ConfigError, Interrupted, OutputError, SessionError, UserInterrupt
+from spinemocap.errors import ConfigError, Interrupted, OutputError, UserInterrupt
 from spinemocap.geometry import Rig
 from spinemocap.io._files import NpzReader, array_bytes_bound, float_array, integer_array
 from spinemocap.io.atomic import fsync_path, write_atomic, write_text_atomic
@@ -200,13 +200,14 @@ def _worker_chunk(session: str, config_json: str, frames: list[int], tape_detect
     return track_chunk(session, config, frames, pipeline)
 
 
-def session_rate_hz(session: Any, config: TrackConfig) -> float:
+def session_rate_hz(session: Any, config: TrackConfig) -> float | None:
+    """``--fps``, else the session's rate, else None: tracking needs no rate; the track stores it as
+    unknown and the steps that need one (a temporal filter here, export) ask for ``--fps``."""
     if config.fps is not None:
         return config.fps
     if session.fps:
         return float(session.fps)
-    raise SessionError("the session states no frame rate (image folders and no 'fps' in the calibration's "
-                       "[metadata]); give it with --fps", path=session.path)
+    return None
 
 
 def run_track(session_path: str | Path, out_path: str | Path, config: TrackConfig, *,
@@ -244,12 +245,17 @@ def run_track(session_path: str | Path, out_path: str | Path, config: TrackConfi
                            registry, progress=progress, restart=restart)
 
 
-def check_filter(config: TrackConfig, rate_hz: float) -> None:
-    """Raise :class:`ConfigError` naming ``filter.cutoff_hz`` if the filter cannot run at this rate."""
+def check_filter(config: TrackConfig, rate_hz: float | None) -> None:
+    """Raise :class:`ConfigError` naming ``filter.cutoff_hz`` if the filter cannot run at this rate
+    (or there is no rate: the session states none and ``--fps`` was not given)."""
     if config.filter is None:
         return
     from spinemocap.filtering import butterworth_sos
 
+    if rate_hz is None:
+        raise ConfigError(f"filter.cutoff_hz = {config.filter.cutoff_hz:g} Hz needs the frame rate, and the session "
+                          "states none (image folders and no 'fps' in the calibration's [metadata]); give it with "
+                          "--fps")
     try:
         butterworth_sos(rate_hz / config.frames.step, config.filter.cutoff_hz, config.filter.order)
     except ValueError as exc:
@@ -257,7 +263,7 @@ def check_filter(config: TrackConfig, rate_hz: float) -> None:
 
 
 def _run_locked(session_path: Path, out_path: Path, partial: Path, config: TrackConfig, fingerprint: str, rig: Rig,
-                rate_hz: float, frames: range, layout: TapeLayout, registry: Registry, *,
+                rate_hz: float | None, frames: range, layout: TapeLayout, registry: Registry, *,
                 progress: ProgressCallback | None, restart: bool) -> Track:
     if restart and partial.exists():
         shutil.rmtree(partial)
@@ -317,7 +323,7 @@ def _run_locked(session_path: Path, out_path: Path, partial: Path, config: Track
     status = np.concatenate([c.status for c in ordered])
     if config.temporal:
         positions, status = fill_gaps(positions, status, max_gap_frames=config.max_gap_frames)
-    if config.filter is not None:
+    if config.filter is not None and rate_hz is not None:  # check_filter refused a filter without a rate
         from spinemocap.filtering import butterworth_zero_lag
 
         positions = butterworth_zero_lag(positions, rate_hz / config.frames.step, config.filter.cutoff_hz,

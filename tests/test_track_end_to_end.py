@@ -135,3 +135,31 @@ def test_inspect_writes_overlays_plots_and_report(capture: Path, tmp_path: Path)
     raw = cv2.imread(str(capture / "images" / "cam3" / "000000.png"))
     drawn = cv2.imread(str(out / "overlays" / "000000_cam3.jpg"))
     assert raw.shape == drawn.shape and np.abs(raw.astype(int) - drawn.astype(int)).max() > 100
+
+
+def test_image_session_without_a_rate_tracks_and_export_asks_for_fps(capture: Path, tmp_path: Path,
+                                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    import re
+
+    session = tmp_path / "norate"
+    shutil.copytree(capture, session)
+    calibration = session / "calibration.toml"
+    text = re.sub(r"(?m)^(fps|rate_hz|framerate)\s*=.*\n", "", calibration.read_text())
+    calibration.write_text(text)
+    out = tmp_path / "t.npz"
+    assert run(["track", str(session), "-o", str(out), "--frames", "0:2", "-q"]) == 0, capsys.readouterr().err
+    capsys.readouterr()
+    track = read_track(out)
+    assert track.meta.rate_hz is None and track.meta.version == 2
+    assert run(["export", str(out), "--trc", str(tmp_path / "t.trc")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no frame rate" in err and "--fps" in err
+    assert not (tmp_path / "t.trc").exists()
+    assert run(["export", str(out), "--fps", "50", "--trc", str(tmp_path / "t.trc")]) == 0
+    assert "DataRate" in (tmp_path / "t.trc").read_text() and "\t50\t" in (tmp_path / "t.trc").read_text()
+    # a temporal filter needs the rate: asked for before any work
+    config_file = tmp_path / "filter.toml"
+    config_file.write_text("[filter]\ncutoff_hz = 6\n")
+    assert run(["track", str(session), "-o", str(tmp_path / "f.npz"), "--config", str(config_file), "-q"]) == 6
+    err = capsys.readouterr().err
+    assert "needs the frame rate" in err and "--fps" in err

@@ -73,3 +73,39 @@ def test_damaged_files_give_one_clear_error(tmp_path: Path) -> None:
     np.savez(bad_meta, **data)
     with pytest.raises(TrackFileError, match=r"bad_meta\.npz: meta"):
         read_track(bad_meta)
+
+
+def test_a_track_without_a_frame_rate_is_version_2_and_asks_for_fps(tmp_path: Path) -> None:
+    from spinemocap.errors import UsageError
+    from spinemocap.io.track import TrackMeta
+
+    rated = small_track()
+    assert rated.meta.version == 1  # a track with a rate is written as before: version 1
+    base = rated.meta.model_dump()
+    rateless = Track(**{**{f: getattr(rated, f) for f in ("frames", "positions_m", "status", "n_cams",
+                                                          "residual_px", "residual_mm")},
+                        "meta": TrackMeta.model_validate({**base, "rate_hz": None, "version": 2})})
+    back = read_track(write_track(tmp_path / "t.npz", rateless))
+    assert back.meta.rate_hz is None and back.meta.version == 2
+    with pytest.raises(UsageError, match="no frame rate.*--fps"):
+        _ = back.trajectories
+    assert back.trajectories_at(50.0).rate_hz == 50.0
+    assert rated.trajectories_at(25.0).rate_hz == 25.0  # a given rate overrides the track's
+    # validation stays strict: null only in version 2, never 0 or infinite
+    with pytest.raises(ValueError, match="version 2"):
+        TrackMeta.model_validate({**base, "rate_hz": None, "version": 1})
+    for bad in (0.0, -1.0, float("inf")):
+        with pytest.raises(ValueError):
+            TrackMeta.model_validate({**base, "rate_hz": bad})
+    assert make_meta(session="s", rate_hz=None, up_axis="z", layout=kinesio_layout(3),
+                     rig=arc_rig(3, size_px=(64, 48), focal_px=80.0), config={}, frames=[]).version == 2
+
+
+def test_a_rated_track_is_written_exactly_as_version_1_was(tmp_path: Path) -> None:
+    """The meta JSON of a track with a rate keeps version 1's keys, order and values."""
+    import json
+
+    meta = json.loads(small_track().meta.model_dump_json())
+    assert list(meta) == ["format", "version", "spinemocap_version", "session", "rate_hz", "up_axis", "labels",
+                          "layout_json", "calibration_toml", "config", "frames"]
+    assert meta["version"] == 1 and meta["rate_hz"] == 100.0

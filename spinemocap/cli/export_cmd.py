@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -61,6 +62,9 @@ def export(
     filter_: Annotated[str | None, typer.Option(
         "--filter", help="Zero-lag low-pass before export: butterworth:CUTOFF_HZ[:ORDER] (order 4).")] = None,
     frames: Annotated[str | None, typer.Option(help="Session frames START:STOP (stop exclusive).")] = None,
+    fps: Annotated[float | None, typer.Option(
+        help="Camera frame rate (Hz) when the track states none (an image-folder session); overrides the "
+             "track's.")] = None,
     units: Annotated[str, typer.Option(help="C3D/TRC units: mm or m.")] = "mm",
     status_channels: Annotated[bool, typer.Option(
         help="C3D: per-dot status and camera-count analog channels (≤ 127 dots).")] = True,
@@ -119,8 +123,10 @@ def export(
     records = [(name, path, registry.exporters.get(name), options) for name, path, options in jobs]
     check_export_outputs([(name, path, record.suffix == "") for name, path, record, _ in records])
     exporters = [(name, path, record.factory(), options) for name, path, record, options in records]
+    if fps is not None and not (math.isfinite(fps) and 0 < fps <= 1e6):
+        raise UsageError(f"--fps must be a positive frame rate in Hz, got {fps:g}")
     loaded = read_track(track)
-    trajectories = loaded.trajectories
+    trajectories = loaded.trajectories_at(fps)
     layout = loaded.layout
     if up_axis is not None:
         trajectories = with_up_axis(trajectories, up_axis)

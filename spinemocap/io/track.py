@@ -18,6 +18,12 @@ entry              shape/dtype  meaning
 layout (as layout JSON), the calibration (as Anipose TOML text), the resolved configuration, and
 per frame its state (``ok`` or ``failed``), the failure reason and the stage diagnostics/timings.
 Read it back with :func:`read_track`.
+
+Versions: **1** has a frame rate (``rate_hz`` > 0); **2** differs only in that ``rate_hz`` may be
+``null`` — the session (an image folder) stated no rate and none was given. A track with a rate is
+still written as version 1, byte for byte as before, so existing readers read every track they
+could; a version-2 track is refused by them with a clear "version" message instead of a guessed
+rate. Give the rate where it matters (``export --fps``, a temporal filter in ``track``).
 """
 
 from __future__ import annotations
@@ -28,9 +34,9 @@ from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from spinemocap.errors import TrackFileError
+from spinemocap.errors import TrackFileError, UsageError
 from spinemocap.geometry import Rig
 from spinemocap.io._files import (
     NpzReader,
@@ -46,7 +52,10 @@ from spinemocap.layout import TapeLayout
 from spinemocap.types import Trajectories
 
 FORMAT_NAME: Literal["spinemocap-track"] = "spinemocap-track"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+"""Newest version read; :data:`RATELESS_VERSION` is written only when the rate is unknown."""
+RATED_VERSION = 1
+RATELESS_VERSION = 2
 MAX_TRACK_BYTES = 20_000_000_000
 
 
@@ -64,16 +73,23 @@ class TrackMeta(BaseModel):
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, title="spinemocap track metadata")
     format: Literal["spinemocap-track"] = FORMAT_NAME
-    version: int = Field(FORMAT_VERSION, ge=1, le=FORMAT_VERSION)
+    version: int = Field(RATED_VERSION, ge=1, le=FORMAT_VERSION,
+                         description="1: rate_hz known; 2: rate_hz may be null (unknown)")
     spinemocap_version: str
     session: str = Field(description="the session folder tracked")
-    rate_hz: float = Field(gt=0, le=1e6, description="camera frame rate")
+    rate_hz: float | None = Field(gt=0, le=1e6, description="camera frame rate; null (version 2 only): unknown")
     up_axis: str = Field(default="z", pattern=r"^-?[xyz]$")
     labels: list[str]
     layout_json: str = Field(description="the layout, as a layout JSON document")
     calibration_toml: str = Field(description="the calibration, as Anipose/Pose2Sim TOML")
     config: dict[str, Any] = Field(description="the resolved configuration the track was made with")
     frames: list[FrameRecord]
+
+    @model_validator(mode="after")
+    def _rate_and_version(self) -> TrackMeta:
+        if self.rate_hz is None and self.version < RATELESS_VERSION:
+            raise ValueError(f"rate_hz is null, which needs version {RATELESS_VERSION} (version {self.version})")
+        return self
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -98,7 +114,20 @@ class Track:
 
     @property
     def trajectories(self) -> Trajectories:
-        """The rows of the track as exporter input (rate = camera rate ÷ frame step)."""
+        """The rows of the track as exporter input (rate = camera rate ÷ frame step).
+
+        A :class:`~spinemocap.errors.UsageError` if the track has no rate: use
+        :meth:`trajectories_at`."""
+        return self.trajectories_at(None)
+
+    def trajectories_at(self, rate_hz: float | None) -> Trajectories:
+        """The rows as exporter input at camera rate ``rate_hz`` (None: the track's own rate).
+
+        A given rate overrides the track's; a track without a rate needs one (a
+        :class:`~spinemocap.errors.UsageError` that says to give ``--fps``)."""
+        rate = rate_hz if rate_hz is not None else self.meta.rate_hz
+        if rate is None:
+            raise UsageError("the track states no frame rate (its session had none); give it with --fps")
         step = int(np.min(np.diff(self.frames))) if len(self.frames) > 1 else 1
         return Trajectories(
             labels=tuple(self.meta.labels),
@@ -106,7 +135,7 @@ class Track:
             status=self.status,
             n_cams=self.n_cams,
             residual_mm=self.residual_mm,
-            rate_hz=self.meta.rate_hz / max(step, 1),
+            rate_hz=rate / max(step, 1),
             first_frame=int(self.frames[0]) if len(self.frames) else 0,
             up_axis=self.meta.up_axis,
         )
@@ -116,13 +145,14 @@ class Track:
         return [f for f in self.meta.frames if f.state == "failed"]
 
 
-def make_meta(*, session: str | Path, rate_hz: float, up_axis: str, layout: TapeLayout, rig: Rig,
+def make_meta(*, session: str | Path, rate_hz: float | None, up_axis: str, layout: TapeLayout, rig: Rig,
               config: dict[str, Any], frames: list[FrameRecord]) -> TrackMeta:
     from spinemocap import __version__
     from spinemocap.io.calibration import rig_to_toml
 
     return TrackMeta(
-        spinemocap_version=__version__, session=str(session), rate_hz=rate_hz, up_axis=up_axis,
+        spinemocap_version=__version__, version=RATED_VERSION if rate_hz is not None else RATELESS_VERSION,
+        session=str(session), rate_hz=rate_hz, up_axis=up_axis,
         labels=list(layout.labels), layout_json=layout_to_json(layout), calibration_toml=rig_to_toml(rig),
         config=config, frames=frames,
     )
