@@ -163,3 +163,29 @@ def test_errors(tmp_path: Path) -> None:
     assert ezc3d.c3d(str(tmp_path / "ok.c3d"))["data"]["points"].shape == (4, big.n_dots, 2)
 
 
+
+
+def test_subject_prefixes_read_back_by_ezc3d_and_c3d(tmp_path: Path) -> None:
+    """``--subject S``: SUBJECTS:NAMES = S, USES_PREFIXES = 1, POINT:LABELS ``S:label`` (Vicon Nexus style)."""
+    traj, layout = sample(n_frames=10)
+    path = write_c3d(traj, tmp_path / "s.c3d", layout=layout, subject="Pat 01")
+    params = ezc3d.c3d(str(path))["parameters"]
+    assert params["SUBJECTS"]["NAMES"]["value"] == ["Pat 01"]
+    assert list(params["SUBJECTS"]["USES_PREFIXES"]["value"]) == [1]
+    assert params["POINT"]["LABELS"]["value"] == [f"Pat 01:{label}" for label in traj.labels]
+    assert params["ANALOG"]["LABELS"]["value"][0] == f"{traj.labels[0]}_status"  # channels stay unprefixed
+    with open(path, "rb") as handle:
+        reader = c3d.Reader(handle)
+        labels = [label.strip() for label in reader.point_labels]
+        assert labels == [f"Pat 01:{label}" for label in traj.labels]
+        group = reader.get("SUBJECTS")
+        assert group.get("NAMES").string_array[0].strip() == "Pat 01"
+        assert group.get("USES_PREFIXES").int16_value == 1
+        frames = [points for _, points, _ in reader.read_frames()]
+    np.testing.assert_allclose(frames[0][:, :3], np.nan_to_num(traj.positions_m[0] * 1000.0), atol=1e-3)
+    plain = ezc3d.c3d(str(write_c3d(traj, tmp_path / "p.c3d", layout=layout, subject="S", prefixes=False)))
+    assert plain["parameters"]["POINT"]["LABELS"]["value"] == list(traj.labels)
+    assert list(plain["parameters"]["SUBJECTS"]["USES_PREFIXES"]["value"]) == [0]
+    for bad in ("a:b", " x", "é", "x" * 65):
+        with pytest.raises(ExportError, match="subject name"):
+            write_c3d(traj, tmp_path / "bad.c3d", subject=bad)

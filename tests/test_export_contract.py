@@ -81,9 +81,22 @@ def _read_trc(path: Path, up_axis: str) -> Readback:
     return labels, frames, from_opensim(xyz * scale, up_axis)  # TRC holds OpenSim axes (+Y up)
 
 
+def _read_wide_csv(records: list[dict[str, str]], fields: list[str]) -> Readback:
+    """Anipose-style: one row per frame, ``label_x/_y/_z/_error/_ncams`` columns."""
+    labels = [name[: -len("_x")] for name in fields if name.endswith("_x")]
+    assert fields == ["fnum"] + [f"{lab}_{s}" for lab in labels for s in ("x", "y", "z", "error", "ncams")], fields
+    frames = np.array([int(r["fnum"]) for r in records])
+    xyz = np.array([[[float(r[f"{lab}_{k}"]) if r[f"{lab}_{k}"] else np.nan for k in "xyz"] for lab in labels]
+                    for r in records])
+    return labels, frames, xyz
+
+
 def _read_csv(path: Path, up_axis: str) -> Readback:
     with open(path, newline="", encoding="utf-8") as handle:
-        records = list(csv.DictReader(handle))
+        reader = csv.DictReader(handle)
+        records = list(reader)
+    if reader.fieldnames and reader.fieldnames[0] == "fnum":
+        return _read_wide_csv(records, list(reader.fieldnames))
     labels = list(dict.fromkeys(r["label"] for r in records))
     frames = np.array(list(dict.fromkeys(int(r["frame"]) for r in records)))
     assert len(records) == len(labels) * len(frames)
@@ -145,3 +158,19 @@ def test_exporter_rejects_unknown_options(name: str, trajectories: Trajectories,
     with pytest.raises(ExportError):
         record.factory().export(trajectories, tmp_path / f"x{record.suffix}", layout=LAYOUT, colour="red")
     assert not list(tmp_path.iterdir())  # nothing written
+
+
+def test_wide_csv_has_one_row_per_frame_and_loads_in_pandas(trajectories: Trajectories, tmp_path: Path) -> None:
+    """The Anipose-style CSV: one row per frame; pandas (when installed) reads NaN for missing dots."""
+    _, written = _export("csv-wide", trajectories, tmp_path)
+    with open(written[0], newline="", encoding="utf-8") as handle:
+        rows = list(csv.reader(handle))
+    assert len(rows) == 1 + trajectories.n_frames and {len(r) for r in rows} == {1 + 5 * len(trajectories.labels)}
+    label = trajectories.labels[0]
+    assert rows[0][:6] == ["fnum", f"{label}_x", f"{label}_y", f"{label}_z", f"{label}_error", f"{label}_ncams"]
+    pandas = pytest.importorskip("pandas", reason="pandas is not installed; the csv-module reader above checks the file")
+    frame = pandas.read_csv(written[0])
+    assert len(frame) == trajectories.n_frames and frame["fnum"].tolist() == list(
+        FIRST_FRAME + np.arange(trajectories.n_frames))
+    missing = trajectories.status[:, 0] == DotStatus.MISSING
+    assert frame[f"{label}_x"].isna().to_numpy().tolist() == missing.tolist()

@@ -17,9 +17,9 @@ def _merge(defaults: dict[str, Any], options: dict[str, Any], allowed: frozenset
 
 
 class C3dExporter:
-    """C3D via ezc3d. Options: ``layout``, ``units`` ("mm"/"m"), ``status_channels``, ``subject``."""
+    """C3D via ezc3d. Options: ``layout``, ``units`` ("mm"/"m"), ``status_channels``, ``subject``, ``prefixes``."""
 
-    options = frozenset({"layout", "units", "status_channels", "subject"})
+    options = frozenset({"layout", "units", "status_channels", "subject", "prefixes"})
 
     def __init__(self, **defaults: Any) -> None:
         self.defaults = _merge({}, defaults, self.options, "c3d")
@@ -31,9 +31,10 @@ class C3dExporter:
 
 
 class TrcExporter:
-    """TRC for OpenSim. Options: ``units`` ("mm"/"m"), ``opensim_axes``; ``layout`` is accepted and unused."""
+    """TRC for OpenSim. Options: ``units`` ("mm"/"m"), ``opensim_axes``, ``subject`` (label prefix);
+    ``layout`` is accepted and unused."""
 
-    options = frozenset({"layout", "units", "opensim_axes"})
+    options = frozenset({"layout", "units", "opensim_axes", "subject"})
 
     def __init__(self, **defaults: Any) -> None:
         self.defaults = _merge({}, defaults, self.options, "trc")

@@ -1,4 +1,4 @@
-"""Registers the built-in exporters: ``c3d``, ``trc``, ``opensim`` (needs opensim) and ``csv``.
+"""Registers the built-in exporters: ``c3d``, ``trc``, ``opensim`` (needs opensim), ``csv`` and ``csv-wide``.
 
 Implementations are imported lazily inside the factories (``opensim`` is optional); the records
 list the modules they need, so a missing one makes that exporter unavailable with the reason.
@@ -29,6 +29,12 @@ def _opensim(**options: Any) -> Any:
     return OpenSimExporter(**options)
 
 
+def _csv_wide(**options: Any) -> Any:
+    from spinemocap_exporters.wide_csv_exporter import WideCsvExporter
+
+    return WideCsvExporter(**options)
+
+
 def _csv(**options: Any) -> Any:
     from spinemocap_exporters.csv_exporter import CsvExporter
 
@@ -53,5 +59,9 @@ def spinemocap_exporters() -> list[ExporterPlugin]:
         ExporterPlugin(
             name="csv", factory=_csv, suffix=".csv",
             description="tidy CSV: one row per frame and dot (the plugin-authoring example)",
+        ),
+        ExporterPlugin(
+            name="csv-wide", factory=_csv_wide, suffix=".csv",
+            description="Anipose-style wide CSV: one row per frame, label_x/_y/_z/_error/_ncams columns (mm)",
         ),
     ]

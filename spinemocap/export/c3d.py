@@ -72,7 +72,7 @@ def _char(values: list[str]) -> list[str]:
 
 
 def _build(trajectories: Trajectories, layout: TapeLayout | None, units: str, status_channels: bool,
-           subject: str) -> Any:
+           subject: str, prefixes: bool) -> Any:
     import ezc3d
 
     from spinemocap import __version__
@@ -87,9 +87,10 @@ def _build(trajectories: Trajectories, layout: TapeLayout | None, units: str, st
 
     c3d = ezc3d.c3d()
     labels = list(trajectories.labels)
+    point_labels = prefixed_labels(labels, subject) if prefixes else labels
     point = c3d["parameters"]["POINT"]
     point["RATE"]["value"] = [trajectories.rate_hz]
-    point["LABELS"]["value"] = labels
+    point["LABELS"]["value"] = point_labels
     point["UNITS"]["value"] = [units]
     point["SCALE"]["value"] = [-RESIDUAL_LSB_MM * scale / 1000.0]  # residual step in file units
     if layout is not None:
@@ -129,7 +130,7 @@ def _build(trajectories: Trajectories, layout: TapeLayout | None, units: str, st
     c3d.add_parameter("SUBJECTS", "NAMES", _char([subject]))
     c3d.add_parameter("SUBJECTS", "MARKER_SETS", _char([layout.name if layout is not None else "tape"]))
     _add_int(c3d, "SUBJECTS", "IS_STATIC", [0])
-    _add_int(c3d, "SUBJECTS", "USES_PREFIXES", [0])
+    _add_int(c3d, "SUBJECTS", "USES_PREFIXES", [1 if prefixes else 0])
     c3d.add_parameter("MANUFACTURER", "COMPANY", ["spinemocap"])
     c3d.add_parameter("MANUFACTURER", "SOFTWARE", ["spinemocap"])
     c3d.add_parameter("MANUFACTURER", "VERSION_LABEL", [__version__])
@@ -181,8 +182,23 @@ def patch_residual_words(path: Path, words: NDArray[np.float64], n_analog_per_fr
     path.write_bytes(bytes(raw))
 
 
+def check_subject(subject: str) -> str:
+    """A subject name as a C3D/TRC label prefix: 1–64 printable ASCII characters, no ``:``."""
+    if not subject or len(subject) > 64 or not subject.isascii() or not subject.isprintable() or ":" in subject \
+            or subject != subject.strip():
+        raise ExportError(f"subject name {subject!r}: use 1 to 64 printable ASCII characters without ':' or "
+                          "leading/trailing spaces")
+    return subject
+
+
+def prefixed_labels(labels: list[str] | tuple[str, ...], subject: str) -> list[str]:
+    """``NAME:label`` for every label, as Vicon Nexus writes a subject's markers."""
+    return [f"{check_subject(subject)}:{label}" for label in labels]
+
+
 def write_c3d(trajectories: Trajectories, path: str | Path, *, layout: TapeLayout | None = None,
-              units: Literal["mm", "m"] = "mm", status_channels: bool = True, subject: str = "") -> Path:
+              units: Literal["mm", "m"] = "mm", status_channels: bool = True, subject: str = "",
+              prefixes: bool | None = None) -> Path:
     """Write ``trajectories`` to a C3D file (atomically).
 
     Parameters
@@ -197,7 +213,10 @@ def write_c3d(trajectories: Trajectories, path: str | Path, *, layout: TapeLayou
     status_channels : bool
         Write ``<label>_status`` and ``<label>_ncams`` analog channels (default True).
     subject : str
-        ``SUBJECTS:NAMES``.
+        ``SUBJECTS:NAMES`` (empty: no name).
+    prefixes : bool, optional
+        Write point labels as ``SUBJECT:label`` and ``SUBJECTS:USES_PREFIXES = 1``, as Vicon Nexus
+        does (default: when a subject is named). Analog channel names stay unprefixed.
 
     Returns
     -------
@@ -217,7 +236,12 @@ def write_c3d(trajectories: Trajectories, path: str | Path, *, layout: TapeLayou
     if status_channels and 2 * d > MAX_PARAMETER_ENTRIES:
         raise ExportError(f"{d} dots need {2 * d} status channels, more than the {MAX_PARAMETER_ENTRIES} a C3D "
                           "parameter can label; export without status channels (--no-status-channels)", path=path)
-    c3d = _build(trajectories, layout, units, status_channels, subject)
+    if subject:
+        check_subject(subject)
+    use_prefixes = bool(subject) if prefixes is None else prefixes
+    if use_prefixes and not subject:
+        raise ExportError("label prefixes need a subject name", path=path)
+    c3d = _build(trajectories, layout, units, status_channels, subject, use_prefixes)
     n_analog = 2 * len(trajectories.labels) if status_channels else 0
     with atomic_path(path) as tmp:
         ezc3d_path = tmp.with_name(tmp.name + ".c3d")

@@ -36,11 +36,15 @@ def _number(value: float) -> str:
 
 
 def trc_text(trajectories: Trajectories, *, file_name: str, units: Literal["mm", "m"] = "mm",
-             opensim_axes: bool = True) -> str:
-    """The TRC file's text (see the module docstring)."""
+             opensim_axes: bool = True, subject: str = "") -> str:
+    """The TRC file's text (see the module docstring); ``subject``: labels ``SUBJECT:label``."""
     if units not in _UNIT_PER_M:
         raise ExportError(f"TRC units must be 'mm' or 'm', got {units!r}")
     labels = trajectories.labels
+    if subject:
+        from spinemocap.export.c3d import prefixed_labels
+
+        labels = tuple(prefixed_labels(labels, subject))
     bad = [label for label in labels if not label or any(c in label for c in "\t\r\n")]
     if bad:
         raise ExportError(f"TRC marker labels cannot be empty or hold tabs/newlines: {bad[:3]}")
@@ -69,7 +73,7 @@ def trc_text(trajectories: Trajectories, *, file_name: str, units: Literal["mm",
 
 
 def write_trc(trajectories: Trajectories, path: str | Path, *, units: Literal["mm", "m"] = "mm",
-              opensim_axes: bool = True) -> Path:
+              opensim_axes: bool = True, subject: str = "") -> Path:
     """Write ``trajectories`` as a TRC file (atomically).
 
     Parameters
@@ -81,6 +85,8 @@ def write_trc(trajectories: Trajectories, path: str | Path, *, units: Literal["m
         Coordinate units (the ``Units`` header; OpenSim converts to the model's units).
     opensim_axes : bool
         Rotate the world so its up axis is +Y (default True; OpenSim expects Y up).
+    subject : str
+        Prefix every marker name with ``SUBJECT:`` (as Vicon Nexus exports); default none.
 
     Returns
     -------
@@ -90,4 +96,4 @@ def write_trc(trajectories: Trajectories, path: str | Path, *, units: Literal["m
     if trajectories.n_frames == 0:
         raise ExportError("no frames to write", path=path)
     return write_text_atomic(path, trc_text(trajectories, file_name=path.name, units=units,
-                                            opensim_axes=opensim_axes))
+                                            opensim_axes=opensim_axes, subject=subject))
