@@ -254,7 +254,7 @@ def test_errors(trial: SyntheticSpineTrial, tmp_path: Path) -> None:
         block = osim.Model()
         block.addBody(osim.Body("block", 1.0, osim.Vec3(0), osim.Inertia(1, 1, 1)))
         block.printToXML(str(tmp_path / "block.osim"))
-    with pytest.raises(ExportError, match="no sacrum"):
+    with pytest.raises(ExportError, match=r"no sacrum body.*--s1-body"):
         export_opensim(traj, tmp_path / "out", LAYOUT, OpenSimOptions(model_path=tmp_path / "block.osim"))
     with pytest.raises(UsageError, match="reference"):
         export_opensim(traj, tmp_path / "out", LAYOUT, OpenSimOptions(reference=(50, 60)))
@@ -275,3 +275,80 @@ def test_coupled_and_free_exports(trial: SyntheticSpineTrial, tmp_path: Path) ->
                                                                        plots=False))
     assert free.summary["regularisation"] == {} and free.summary["accuracy"] == 1e-7
     assert "marker_noise_mm" not in free.summary
+
+
+def fused_sacrum_model(tmp_path: Path) -> Path:
+    """The Pose2Sim model with its sacrum body renamed so no rule knows it (as a pelvis with the
+    sacrum fused in): S1 must come from the parent of the lowest lumbar body."""
+    text = POSE2SIM.read_text(encoding="utf-8")
+    text = text.replace('<Body name="sacrum">', '<Body name="os_coxae">').replace("/bodyset/sacrum", "/bodyset/os_coxae")
+    path = tmp_path / "fused.osim"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def test_sacrumless_model_takes_the_parent_of_the_lowest_lumbar_body_as_s1(trial: SyntheticSpineTrial,
+                                                                            tmp_path: Path) -> None:
+    if not POSE2SIM.is_file():
+        pytest.skip(f"third-party model absent: {POSE2SIM}")
+    model = fused_sacrum_model(tmp_path)
+    result = export_opensim(short(trial, 8), tmp_path / "a", LAYOUT, OpenSimOptions(model_path=model, reference=(0, 8),
+                                                                                    plots=False))
+    assert result.summary["s1_body"] == "os_coxae" and result.summary["marker_bodies"]["R01L"] == "os_coxae"
+    assert result.ik.joint_labels[0] == "L5_S1"
+    assert result.ik.solved.all() and result.ik.rms_error_mm() < 4.0
+    named = export_opensim(short(trial, 4), tmp_path / "b", LAYOUT,
+                           OpenSimOptions(model_path=model, reference=(0, 4), plots=False, s1_body="os_coxae"))
+    assert named.summary["s1_body"] == "os_coxae" and named.ik.solved.all()
+    with pytest.raises(ExportError, match="no body 'hip'"):
+        export_opensim(short(trial, 4), tmp_path / "c", LAYOUT, OpenSimOptions(model_path=model, s1_body="hip"))
+
+
+def test_levels_the_tape_does_not_span_are_nan_with_a_warning(trial: SyntheticSpineTrial, tmp_path: Path,
+                                                              caplog: pytest.LogCaptureFixture) -> None:
+    if not POSE2SIM.is_file():
+        pytest.skip(f"third-party model absent: {POSE2SIM}")
+    with caplog.at_level("WARNING", logger="spinemocap"):
+        result = export_opensim(short(trial, 6), tmp_path, LAYOUT, OpenSimOptions(
+            model_path=POSE2SIM, reference=(0, 6), levels=("S1", "L5", "L4", "L3"), plots=True))
+    unmeasured = result.summary["unmeasured_levels"]
+    assert unmeasured == ["L2_L3", "L1_L2", "T12_L1"], unmeasured
+    assert any("L2_L3, L1_L2, T12_L1" in r.getMessage() and "NaN" in r.getMessage() for r in caplog.records)
+    j = result.ik.joint_labels.index("L1_L2")
+    assert np.isnan(result.ik.angles_deg[:, j]).all()
+    assert np.isfinite(result.ik.angles_deg[:, result.ik.joint_labels.index("L5_S1")]).all()
+    lines = (tmp_path / "intervertebral_angles.mot").read_text().splitlines()
+    header = lines[lines.index("endheader") + 1].split("\t")
+    first = lines[lines.index("endheader") + 2].split("\t")
+    assert first[header.index("L1_L2_FE")].lower() == "nan" and first[header.index("L5_S1_FE")].lower() != "nan"
+    assert json.loads((tmp_path / "ik_summary.json").read_text())["angle_range_deg"]["L1_L2"]["FE"] is None
+
+
+def test_models_that_already_carry_the_tape_markers_or_a_marker_map(trial: SyntheticSpineTrial, exported: OpenSimExport,
+                                                                     tmp_path: Path) -> None:
+    model = exported.files[0].parent / "spine_model.osim"  # a model this tool wrote: it has the markers
+    traj = short(trial, 10)
+    with pytest.raises(ExportError, match="--model-markers"):
+        export_opensim(traj, tmp_path / "x", LAYOUT, OpenSimOptions(model_path=model, plots=False))
+    own = export_opensim(traj, tmp_path / "own", LAYOUT, OpenSimOptions(model_path=model, model_markers=True,
+                                                                         plots=False))
+    assert own.summary["model_markers"] is True and own.summary["registration_rms_mm"] is None
+    assert own.ik.solved.all() and own.ik.rms_error_mm() < 4.0
+    np.testing.assert_allclose(own.ik.angles_deg, exported.ik.angles_deg[:10], atol=0.5)
+    # another naming: markers M0…, mapped back to the dots by a CSV
+    with quiet_opensim():
+        renamed = osim.Model(str(model))
+        markers = renamed.updMarkerSet()
+        for i in range(markers.getSize()):
+            markers.get(i).setName(f"M{i}")
+        renamed.finalizeConnections()
+        renamed.printToXML(str(tmp_path / "renamed.osim"))
+    rows = ["label,marker,body"] + [f"{label},M{i}," for i, label in enumerate(LAYOUT.labels)]
+    (tmp_path / "map.csv").write_text("\n".join(rows) + "\n")
+    mapped = export_opensim(traj, tmp_path / "mapped", LAYOUT, OpenSimOptions(
+        model_path=tmp_path / "renamed.osim", marker_map=tmp_path / "map.csv", plots=False))
+    np.testing.assert_allclose(mapped.ik.angles_deg, own.ik.angles_deg, atol=1e-6)
+    (tmp_path / "bad.csv").write_text("R01L,NOPE\n")
+    with pytest.raises(ExportError, match=r"no marker.*NOPE"):
+        export_opensim(traj, tmp_path / "bad", LAYOUT, OpenSimOptions(model_path=tmp_path / "renamed.osim",
+                                                                       marker_map=tmp_path / "bad.csv"))

@@ -25,7 +25,9 @@ noise ``σ`` (estimated from the fit residual of an unregularised IK pass over u
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import logging
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -59,7 +61,14 @@ from spinemocap.export.opensim.spine_levels import (
     default_levels,
     motion_of_coordinate,
 )
-from spinemocap.export.opensim.user_model import attach_tape_markers, spine_joints
+from spinemocap.export.opensim.user_model import (
+    attach_tape_markers,
+    read_marker_map,
+    spine_joints,
+    unspanned_joints,
+    use_model_markers,
+    welded_levels,
+)
 from spinemocap.export.opensim.util import import_opensim, quiet_opensim
 from spinemocap.export.prepare import check_layout, present_mask
 from spinemocap.export.tape_geometry import complete_reference, reference_frame_index, tape_shape
@@ -69,6 +78,7 @@ from spinemocap.io.outputs import check_replaceable_dir
 from spinemocap.layout import TapeLayout
 from spinemocap.types import Trajectories
 
+log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
 NOISE_FRAMES = 100
 MIN_NOISE_M = 5e-5
@@ -89,6 +99,9 @@ class OpenSimOptions:
     status_weights : IK weight per DotStatus code
     accuracy : OpenSim assembler accuracy (None: see :attr:`resolved_accuracy`)
     plots : write the PNG plots
+    s1_body : the user model's body that is S1 (None: a sacrum body, else the parent of the lowest lumbar)
+    model_markers : use the user model's markers named like the dots instead of placing new ones
+    marker_map : CSV ``label,marker[,body]``: the user model's marker for each dot (implies model markers)
     """
 
     model_path: Path | None = None
@@ -101,6 +114,9 @@ class OpenSimOptions:
     status_weights: Mapping[int, float] = field(default_factory=lambda: dict(DEFAULT_STATUS_WEIGHTS))
     accuracy: float | None = None
     plots: bool = True
+    s1_body: str | None = None
+    model_markers: bool = False
+    marker_map: Path | None = None
 
     @property
     def resolved_accuracy(self) -> float:
@@ -202,7 +218,8 @@ def _summary_stats(result: IkResult) -> tuple[dict[str, Any], FloatArray, FloatA
     for j, label in enumerate(result.joint_labels):
         angles = result.angles_deg[solved, j]
         ranges[label] = {m: ([round(float(np.min(angles[:, k])), 3), round(float(np.max(angles[:, k])), 3)]
-                             if len(angles) else None) for k, m in enumerate(("FE", "LB", "AR"))}
+                             if len(angles) and np.isfinite(angles[:, k]).all() else None)
+                         for k, m in enumerate(("FE", "LB", "AR"))}
     return {
         "marker_rms_mm": dict(zip(result.marker_labels, clean(rms), strict=True)),
         "marker_max_mm": dict(zip(result.marker_labels, clean(peak), strict=True)),
@@ -280,9 +297,24 @@ def _export_into(out: Path, trajectories: Trajectories, layout: TapeLayout, opti
                                                   strict=True)))
         else:
             model = _load_model(osim, Path(options.model_path))
-            report = attach_tape_markers(model, shape, reference, layout, labels, levels,
-                                         skin_depth_m=options.skin_depth_m)
+            if options.model_markers or options.marker_map is not None:
+                mapping = read_marker_map(options.marker_map) if options.marker_map is not None else None
+                report = use_model_markers(model, labels, s1_body=options.s1_body, mapping=mapping)
+            else:
+                report = attach_tape_markers(model, shape, reference, layout, labels, levels,
+                                             skin_depth_m=options.skin_depth_m, s1_body=options.s1_body)
             joints = spine_joints(model, report.spine)
+            welded = welded_levels(model, report.spine)
+            unmeasured = unspanned_joints(report.spine, joints, model, set(report.marker_bodies))
+            in_span = [w for w in welded if w.split("_")[0] in levels[1:]]
+            if in_span:
+                log.warning("model %r welds level(s) under the tape: %s (no angle for them)", model.getName(),
+                            ", ".join(in_span))
+            if unmeasured:
+                log.warning("no marker spans level(s) %s of model %r: written as NaN", ", ".join(unmeasured),
+                            model.getName())
+            summary.update(welded_levels=welded, unmeasured_levels=unmeasured, s1_body=report.spine.chain[0],
+                           model_markers=bool(options.model_markers or options.marker_map is not None))
             coupled = _coupled_coordinates(model)
             free_spine = []
             if options.spine_dof == "regularised":
@@ -295,8 +327,10 @@ def _export_into(out: Path, trajectories: Trajectories, layout: TapeLayout, opti
                         if motion in ("LB", "AR") and coordinate.getName() not in coupled \
                                 and not coordinate.getDefaultLocked():
                             free_spine.append((coordinate.getName(), motion, _upper_level(label)))
+            registration = report.registration_rms_mm
             summary.update(model=str(options.model_path), style=report.spine.style, scale=round(report.scale, 5),
-                           registration_rms_mm=round(report.registration_rms_mm, 3), root_joint=report.root_joint,
+                           registration_rms_mm=round(registration, 3) if np.isfinite(registration) else None,
+                           root_joint=report.root_joint,
                            root_replaced=report.root_replaced, locked_coordinates=list(report.locked),
                            disabled_constraints=list(report.disabled_constraints),
                            marker_bodies=dict(zip(labels, report.marker_bodies, strict=True)))
@@ -315,6 +349,11 @@ def _export_into(out: Path, trajectories: Trajectories, layout: TapeLayout, opti
         result = run_ik(model, labels, markers, weights, times, joints,
                         IkSettings(accuracy=options.resolved_accuracy, regularisation=regularisation),
                         progress=progress)
+        unmeasured_set = set(summary.get("unmeasured_levels", ()))
+        if unmeasured_set:  # the model keeps them at their defaults (or drives them by couplers): not measured
+            angles = result.angles_deg.copy()
+            angles[:, [j for j, label in enumerate(result.joint_labels) if label in unmeasured_set]] = np.nan
+            result = dataclasses.replace(result, angles_deg=angles)
         mean_weights = {label: float(np.mean(weights[weights[:, i] > 0, i])) if np.any(weights[:, i] > 0) else 0.0
                         for i, label in enumerate(labels)}
         files.append(write_ik_setup(out / "ik_setup.xml", model_file="spine_model.osim", marker_file="markers.trc",

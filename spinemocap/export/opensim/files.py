@@ -93,11 +93,13 @@ def plot_angles(path: Path, times_s: FloatArray, joint_labels: tuple[str, ...], 
     titles = ("flexion (+) / extension (−)", "lateral bending, right (+)", "axial rotation, right (+)")
     for m, (ax, title) in enumerate(zip(axes, titles, strict=True)):
         for j, label in enumerate(joint_labels):
-            ax.plot(times_s, angles_deg[:, j, m], lw=1, label=label)
+            if np.isfinite(angles_deg[:, j, m]).any():  # unmeasured levels (NaN) are left out
+                ax.plot(times_s, angles_deg[:, j, m], lw=1, label=label)
         ax.set_ylabel("deg")
         ax.set_title(title, fontsize=9)
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7, ncol=min(len(joint_labels), 6), loc="upper right")
+    if axes[0].get_legend_handles_labels()[0]:
+        axes[0].legend(fontsize=7, ncol=min(len(joint_labels), 6), loc="upper right")
     axes[-1].set_xlabel("time (s)")
     fig.tight_layout()
     write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))

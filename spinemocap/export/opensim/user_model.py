@@ -96,14 +96,32 @@ def _parent_body(joint: Any) -> str:
     return str(joint.getParentFrame().findBaseFrame().getName())
 
 
-def find_spine(model: Any) -> ModelSpine:
-    """Vertebra bodies by level, the torso (if any) and the naming style; an ExportError if no sacrum."""
+def find_spine(model: Any, s1_body: str | None = None) -> ModelSpine:
+    """Vertebra bodies by level, the torso (if any) and the naming style.
+
+    S1 is ``s1_body`` if given, else a sacrum body, else the parent of the lowest lumbar body (the
+    pelvis of full-body models whose sacrum is fused into it); an ExportError if none of these."""
     names = [body.getName() for body in model.getBodySet()]
     levels = {name: level_of_body(name) for name in names}
+    parents = _parent_joint_of(model)
+    if s1_body is not None:
+        if s1_body not in names:
+            raise ExportError(f"model {model.getName()!r} has no body {s1_body!r} (--s1-body; bodies: "
+                              f"{', '.join(names[:20])})")
+        levels = {name: (None if level == "S1" else level) for name, level in levels.items()}
+        levels[s1_body] = "S1"
     by_level = {level: name for name, level in levels.items() if level is not None}
     if "S1" not in by_level:
-        raise ExportError(f"model {model.getName()!r} has no sacrum body (bodies: {', '.join(names[:20])})")
-    parents = _parent_joint_of(model)
+        lumbar = [name for name, level in levels.items() if level is not None and level.startswith("L")]
+        if lumbar:
+            lowest = min(lumbar, key=lambda name: LEVELS.index(str(levels[name])))
+            if lowest in parents and _parent_body(parents[lowest]) in names:
+                pelvis = _parent_body(parents[lowest])
+                levels[pelvis] = "S1"
+                by_level["S1"] = pelvis
+    if "S1" not in by_level:
+        raise ExportError(f"model {model.getName()!r} has no sacrum body and no lumbar body whose parent could "
+                          f"stand for S1; name it with --s1-body (bodies: {', '.join(names[:20])})")
     children: dict[str, list[str]] = {}
     for child, joint in parents.items():
         children.setdefault(_parent_body(joint), []).append(child)
@@ -128,6 +146,36 @@ def find_spine(model: Any) -> ModelSpine:
                 body_of_level[level] = chain[-1]
     style = _naming_style(model, chain, parents)
     return ModelSpine(body_of_level=body_of_level, chain=tuple(chain), style=style)
+
+
+def welded_levels(model: Any, spine: ModelSpine) -> list[str]:
+    """Labels ``<upper>_<lower>`` of joints between two vertebrae of the chain that have no
+    coordinate (welded): their angles cannot be measured."""
+    parents = _parent_joint_of(model)
+    level_of = {body: level for level, body in sorted(spine.body_of_level.items(),
+                                                       key=lambda kv: -LEVELS.index(kv[0]))}
+    out = []
+    for lower, upper in zip(spine.chain[:-1], spine.chain[1:], strict=True):
+        if parents[upper].numCoordinates() == 0 and lower in level_of and upper in level_of:
+            out.append(f"{level_of[upper]}_{level_of[lower]}")
+    return out
+
+
+def unspanned_joints(spine: ModelSpine, joints: list[tuple[str, str]], model: Any,
+                     marker_bodies: set[str]) -> list[str]:
+    """Joint labels whose angle no marker determines: no marker body on both sides in the chain."""
+    parents = _parent_joint_of(model)
+    index = {body: i for i, body in enumerate(spine.chain)}
+    marked = [index[b] for b in marker_bodies if b in index]
+    out = []
+    for label, joint_name in joints:
+        child = next((b for b, j in parents.items() if j.getName() == joint_name), None)
+        if child is None or child not in index:
+            continue
+        upper = index[child]
+        if not marked or min(marked) >= upper or max(marked) < upper:
+            out.append(label)
+    return out
 
 
 def _naming_style(model: Any, chain: list[str], parents: dict[str, Any]) -> str:
@@ -174,7 +222,7 @@ def _level_centres(model: Any, state: Any, spine: ModelSpine, levels: tuple[str,
         if joint.numCoordinates() > 0:
             joint_centre[body] = frame_in_ground(joint.getChildFrame(), state)[1]
     vertebrae = [b for b in chain if not is_torso(b)]
-    level_of_body_ = {b: level_of_body(b) for b in vertebrae}
+    level_of_body_ = {b: ("S1" if b == chain[0] else level_of_body(b)) for b in vertebrae}
     ratios = []
     for lower_v, upper_v in itertools.pairwise(vertebrae):
         if lower_v in joint_centre and upper_v in joint_centre:
@@ -295,8 +343,74 @@ def _interp_rows(arc: FloatArray, knots: FloatArray, values: FloatArray) -> Floa
     return np.stack([np.interp(arc, knots, values[:, i]) for i in range(values.shape[1])], axis=1)
 
 
+def use_model_markers(model: Any, labels: tuple[str, ...], *, s1_body: str | None = None,
+                      mapping: dict[str, tuple[str, str | None]] | None = None) -> AttachReport:
+    """Use markers the model already carries (named like the dots, or renamed by ``mapping``:
+    label → (model marker, expected body or None)); in place. No registration is done: the model's
+    markers are taken as placed."""
+    markers = model.updMarkerSet()
+    existing = {markers.get(i).getName() for i in range(markers.getSize())}
+    if mapping:
+        unknown = sorted({m for m, _ in mapping.values()} - existing)
+        if unknown:
+            raise ExportError(f"marker map: model {model.getName()!r} has no marker(s) {', '.join(unknown[:5])}")
+        for label, (marker_name, body) in mapping.items():
+            marker = markers.get(marker_name)
+            parent = marker.getParentFrame().findBaseFrame().getName()
+            if body is not None and parent != body:
+                raise ExportError(f"marker map: marker {marker_name!r} is on body {parent!r}, not {body!r}")
+            if marker_name != label:
+                if label in existing:
+                    raise ExportError(f"marker map: the model already has a marker named {label!r}")
+                marker.setName(label)
+        existing = {markers.get(i).getName() for i in range(markers.getSize())}
+    missing = [label for label in labels if label not in existing]
+    if missing:
+        raise ExportError(f"model {model.getName()!r} has no marker for {len(missing)} dot(s): "
+                          f"{', '.join(missing[:5])} (use a marker map for other names)")
+    for name in sorted(existing - set(labels)):
+        markers.remove(markers.get(name))
+    model.finalizeConnections()
+    model.initSystem()
+    spine = find_spine(model, s1_body)
+    marker_bodies = tuple(str(markers.get(label).getParentFrame().findBaseFrame().getName()) for label in labels)
+    locked, disabled = _lock_off_chain(model, set(marker_bodies))
+    model.finalizeConnections()
+    root = _chain_to_ground(model, spine.chain[0])
+    return AttachReport(spine=spine, marker_bodies=marker_bodies, registration_rms_mm=float("nan"), scale=1.0,
+                        root_joint=root[-1].getName() if root else "", root_replaced=False, locked=locked,
+                        disabled_constraints=disabled)
+
+
+def read_marker_map(path: Any) -> dict[str, tuple[str, str | None]]:
+    """A marker-mapping CSV: ``label,marker[,body]`` per line (a header line starting ``label`` and
+    ``#`` comments allowed) → label → (model marker, body or None)."""
+    import csv
+    from pathlib import Path
+
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ExportError(f"cannot read the marker map: {exc}", path=path) from None
+    out: dict[str, tuple[str, str | None]] = {}
+    for number, row in enumerate(csv.reader(text.splitlines()), start=1):
+        cells = [c.strip() for c in row]
+        if not cells or not any(cells) or cells[0].startswith("#") or (number == 1 and cells[0].lower() == "label"):
+            continue
+        if len(cells) not in (2, 3) or not cells[0] or not cells[1]:
+            raise ExportError(f"line {number}: expected 'label,marker[,body]', got {','.join(row)!r}", path=path)
+        if cells[0] in out:
+            raise ExportError(f"line {number}: label {cells[0]!r} mapped twice", path=path)
+        out[cells[0]] = (cells[1], cells[2] if len(cells) == 3 and cells[2] else None)
+    if not out:
+        raise ExportError("the marker map maps no label", path=path)
+    return out
+
+
 def attach_tape_markers(model: Any, shape: TapeShape, reference_m: FloatArray, layout: TapeLayout,
-                        labels: tuple[str, ...], levels: tuple[str, ...], *, skin_depth_m: float) -> AttachReport:
+                        labels: tuple[str, ...], levels: tuple[str, ...], *, skin_depth_m: float,
+                        s1_body: str | None = None) -> AttachReport:
     """Place one marker per dot on ``model`` and move the model onto the reference frame (in place).
 
     Parameters
@@ -319,10 +433,11 @@ def attach_tape_markers(model: Any, shape: TapeShape, reference_m: FloatArray, l
     existing = {marker.getName() for marker in model.getMarkerSet()}
     clash = sorted(existing & set(labels))
     if clash:
-        raise ExportError(f"model {model.getName()!r} already has markers named {', '.join(clash[:5])}")
+        raise ExportError(f"model {model.getName()!r} already has markers named {', '.join(clash[:5])}; use "
+                          "them with --model-markers (or map them with --marker-map)")
     model.finalizeConnections()
     state = model.initSystem()
-    spine = find_spine(model)
+    spine = find_spine(model, s1_body)
     centres, axes, scale = _level_centres(model, state, spine, levels)
     steps = np.linalg.norm(np.diff(centres, axis=0), axis=1)
     model_arc = np.concatenate([[0.0], np.cumsum(steps)])
