@@ -9,6 +9,7 @@ import importlib
 import os
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Annotated
 
 # OpenCV and its FFmpeg back end print their own warnings (e.g. "moov atom not found") before our
@@ -27,7 +28,8 @@ app = typer.Typer(
     help="Spine motion capture with perforated kinesiology tape.",
     no_args_is_help=True,
     pretty_exceptions_enable=False,
-    add_completion=False,
+    add_completion=True,
+    rich_markup_mode=None,
 )
 
 # One module per command; each defines ``register(app)``.
@@ -57,12 +59,22 @@ def _version(value: bool) -> None:
 def _root(
     version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
                                           help="Print the version and exit.")] = False,
+    verbose: Annotated[int, typer.Option("--verbose", "-v", count=True,
+                                         help="More messages on stderr: -v info, -vv debug.")] = 0,
+    log_file: Annotated[Path | None, typer.Option(
+        "--log-file", help="Also write every message (debug and up, with times) to this file.")] = None,
 ) -> None:
     """Spine motion capture with perforated kinesiology tape."""
+    from spinemocap.cli.logs import setup_logging
+
+    setup_logging(verbose, log_file)
 
 
 for _module in COMMAND_MODULES:
     importlib.import_module(_module).register(app)
+for _info in app.registered_commands:  # click would cut the listing's one-liners at ~45 columns
+    if _info.short_help is None and _info.help is None and _info.callback is not None and _info.callback.__doc__:
+        _info.short_help = _info.callback.__doc__.strip().split("\n\n")[0].replace("\n", " ")
 
 
 def fail(error: SpinemocapError) -> typer.Exit:
