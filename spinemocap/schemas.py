@@ -21,6 +21,7 @@ from typing import Any
 from pydantic import BaseModel
 
 from spinemocap.config import TrackConfig
+from spinemocap.export.export_config import ExportConfig
 from spinemocap.io.ground_truth import GroundTruthModel
 from spinemocap.io.layout_file import LayoutModel
 from spinemocap.io.track import TrackMeta
@@ -30,6 +31,7 @@ SCHEMA_MODELS: dict[str, type[BaseModel]] = {
     "config.schema.json": TrackConfig,
     "track.schema.json": TrackMeta,
     "ground_truth.schema.json": GroundTruthModel,
+    "export_config.schema.json": ExportConfig,
 }
 """Schema file name (in ``schemas/``) → the pydantic model it is generated from."""
 

@@ -148,3 +148,90 @@ def test_the_plugin_authoring_page_shows_the_real_exporter() -> None:
     block = next(b for b in page.split("```python")[1:] if "class CsvExporter" in b).split("```")[0]
     missing = [line for line in block.splitlines() if line.strip() and line not in source.splitlines()]
     assert not missing, f"docs/writing_an_exporter.md differs from csv_exporter.py: {missing[:3]}"
+
+
+def test_export_opensim_prints_the_ik_summary_json_and_leaves_no_opensim_log(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    make_track(tmp_path / "t.npz", n_frames=12)
+    work = tmp_path / "cwd"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    result = runner.invoke(app, ["export", str(tmp_path / "t.npz"), "--opensim", str(tmp_path / "os"),
+                                 "--levels", "L1:S1", "--no-plots", "-q", "--json"])
+    assert result.exit_code == 0, result.output
+    assert "inverse kinematics: 12 of 12 frames solved, marker RMS" in result.stderr  # human lines → stderr
+    summary = json.loads(result.stdout)  # stdout is the JSON object alone
+    assert summary["command"] == "export" and summary["frames"] == 12 and summary["rate_hz"] == 100.0
+    (entry,) = summary["outputs"]
+    assert entry["exporter"] == "opensim" and entry["ik"]["solved_frames"] == 12 and entry["ik"]["rms_mm"] < 5
+    assert not list(work.iterdir()), list(work.iterdir())  # no opensim.log in the working folder
+    plain = runner.invoke(app, ["export", str(tmp_path / "t.npz"), "--opensim", str(tmp_path / "os"),
+                                "--levels", "L1:S1", "--no-plots", "-q"])
+    assert "frames solved" in plain.stdout
+
+
+def test_poor_registration_warns(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    from spinemocap.cli import export_cmd
+
+    (tmp_path / "ik_summary.json").write_text(json.dumps(
+        {"rms_mm": 30.0, "solved_frames": 8, "frames": 10, "registration_rms_mm": 62.0}))
+    lines: list[str] = []
+    import logging
+
+    records: list[logging.LogRecord] = []
+    handler = logging.Handler()
+    handler.emit = records.append  # type: ignore[method-assign]
+    logger = logging.getLogger("spinemocap.cli.export_cmd")
+    logger.addHandler(handler)
+    try:
+        report = export_cmd._ik_report(tmp_path, lines.append)
+    finally:
+        logger.removeHandler(handler)
+    assert report["registration_rms_mm"] == 62.0
+    assert lines == ["inverse kinematics: 8 of 10 frames solved, marker RMS 30.00 mm, registration RMS 62.00 mm"]
+    messages = [r.getMessage() for r in records]
+    assert any("poor registration" in m and "62.0 mm" in m for m in messages)
+    assert any("poor inverse kinematics" in m for m in messages) and any("2 of 10 frames" in m for m in messages)
+
+
+def test_export_config_file_and_options_override_it(tmp_path: Path) -> None:
+    traj = make_track(tmp_path / "t.npz", n_frames=6)
+    config = tmp_path / "export.toml"
+    config.write_text(f'c3d = "{tmp_path / "a.c3d"}"\nsubject = "P01"\nunits = "m"\n'
+                      f'exporter = {{ csv-wide = "{tmp_path / "w.csv"}" }}\n')
+    result = runner.invoke(app, ["export", str(tmp_path / "t.npz"), "--config", str(config), "--units", "mm"])
+    assert result.exit_code == 0, result.output
+    params = ezc3d.c3d(str(tmp_path / "a.c3d"))["parameters"]
+    assert params["POINT"]["UNITS"]["value"] == ["mm"]  # the option wins over the file
+    assert params["POINT"]["LABELS"]["value"][0] == f"P01:{traj.labels[0]}"
+    with open(tmp_path / "w.csv", newline="") as handle:
+        assert len(list(csv.reader(handle))) == 1 + 6
+    config.write_text('units = "cm"\nc3d = "x.c3d"\n')
+    bad = runner.invoke(app, ["export", str(tmp_path / "t.npz"), "--config", str(config)])
+    from spinemocap.errors import ConfigError
+
+    assert isinstance(bad.exception, ConfigError) and bad.exception.exit_code == 6
+    assert "units" in str(bad.exception) and str(config) in str(bad.exception)
+    config.write_text('colour = "red"\n')
+    unknown = runner.invoke(app, ["export", str(tmp_path / "t.npz"), "--config", str(config)]).exception
+    assert isinstance(unknown, ConfigError) and "colour" in str(unknown)
+
+
+def test_verbose_log_file_completion_and_wide_help(tmp_path: Path) -> None:
+    make_track(tmp_path / "t.npz", n_frames=4)
+    log = tmp_path / "run.log"
+    result = runner.invoke(app, ["-v", "--log-file", str(log), "export", str(tmp_path / "t.npz"),
+                                 "--trc", str(tmp_path / "o.trc")])
+    assert result.exit_code == 0, result.output
+    assert "INFO: exporting trc to" in result.stderr
+    assert "spinemocap.cli.export_cmd: exporting trc" in log.read_text()
+    quiet = runner.invoke(app, ["export", str(tmp_path / "t.npz"), "--trc", str(tmp_path / "o2.trc")])
+    assert "exporting" not in quiet.stderr
+    assert "--install-completion" in runner.invoke(app, ["--help"]).stdout
+    script = runner.invoke(app, ["--show-completion", "bash"], prog_name="spinemocap")
+    assert script.exit_code == 0 and "complete" in script.stdout
+    help_text = runner.invoke(app, ["export", "--help"], terminal_width=80).stdout
+    assert "butterworth:CUTOFF_HZ[:ORDER]" in help_text and "…" not in help_text
+    listing = runner.invoke(app, ["--help"], terminal_width=80).stdout
+    commands = listing.split("Commands:")[1]
+    assert "..." not in commands and "…" not in commands and "label accuracy, by views." in commands

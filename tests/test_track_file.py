@@ -87,7 +87,7 @@ def test_a_track_without_a_frame_rate_is_version_2_and_asks_for_fps(tmp_path: Pa
                         "meta": TrackMeta.model_validate({**base, "rate_hz": None, "version": 2})})
     back = read_track(write_track(tmp_path / "t.npz", rateless))
     assert back.meta.rate_hz is None and back.meta.version == 2
-    with pytest.raises(UsageError, match="no frame rate.*--fps"):
+    with pytest.raises(UsageError, match=r"no frame rate.*--fps"):
         _ = back.trajectories
     assert back.trajectories_at(50.0).rate_hz == 50.0
     assert rated.trajectories_at(25.0).rate_hz == 25.0  # a given rate overrides the track's

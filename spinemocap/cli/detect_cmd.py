@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 import numpy as np
 import typer
 
+from spinemocap.cli.summary_json import JSON_HELP, emit_json, human_echo
 from spinemocap.errors import SessionError, UsageError
 from spinemocap.types import Dots2D, FrameDetections
 
@@ -72,6 +73,7 @@ def detect(
     overlay: Annotated[Path | None, typer.Option(help="Write overlay images (mask outline, dots) here.")] = None,
     trim: Annotated[bool, typer.Option("--trim", help="Trim cameras to the shortest frame count.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    as_json: Annotated[bool, typer.Option("--json", help=JSON_HELP)] = False,
 ) -> None:
     """Find the tape and its holes in every camera image of SESSION; write them to OUT."""
     import cv2
@@ -142,12 +144,20 @@ def detect(
     write_detections(out, build_detections(meta, indices, results))
     counts = np.array([[len(d) for d in fd.dots] for fd in results])
     n_ok = len(indices) - len(failed)
-    typer.echo(f"frames: {n_ok} detected, {len(failed)} unreadable (of {len(indices)})")
+    echo = human_echo(as_json)
+    echo(f"frames: {n_ok} detected, {len(failed)} unreadable (of {len(indices)})")
     for name, column in zip(meta.camera_names, counts.T, strict=True):
-        typer.echo(f"  {name:<12} dots per frame: mean {column.mean():.1f}, min {column.min()}, max {column.max()}")
+        echo(f"  {name:<12} dots per frame: mean {column.mean():.1f}, min {column.min()}, max {column.max()}")
     if n_ok:
-        typer.echo(f"time: {1e3 * seconds / (n_ok * n_cams):.1f} ms per image (detection only)")
-    typer.echo(f"wrote {out}")
+        echo(f"time: {1e3 * seconds / (n_ok * n_cams):.1f} ms per image (detection only)")
+    echo(f"wrote {out}")
+    if as_json:
+        emit_json("detect", {
+            "frames": len(indices), "detected": n_ok, "unreadable": len(failed), "unreadable_frames": failed,
+            "cameras": {name: {"dots_mean": float(column.mean()), "dots_min": int(column.min()),
+                               "dots_max": int(column.max())}
+                        for name, column in zip(meta.camera_names, counts.T, strict=True)},
+            "ms_per_image": 1e3 * seconds / (n_ok * n_cams) if n_ok else None, "notes": notes, "output": str(out)})
 
 
 def register(app: typer.Typer) -> None:

@@ -8,6 +8,7 @@ from typing import Annotated, Any
 import numpy as np
 import typer
 
+from spinemocap.cli.summary_json import JSON_HELP, emit_json, human_echo
 from spinemocap.config import FrameRange, read_config_file, resolve_config
 from spinemocap.io.track import Track
 from spinemocap.types import DotStatus
@@ -33,6 +34,24 @@ def summary_lines(track: Track) -> list[str]:
     return lines
 
 
+def summary_dict(track: Track) -> dict[str, Any]:
+    """The summary of :func:`summary_lines` as data (``--json``)."""
+    n = len(track.frames)
+    failed = track.failed_frames
+    status = track.status
+    measured = status == DotStatus.MEASURED
+    reasons: dict[str, int] = {}
+    for record in failed:
+        reasons[record.reason] = reasons.get(record.reason, 0) + 1
+    return {
+        "frames": n, "tracked": n - len(failed), "failed": len(failed), "failed_reasons": reasons,
+        "rate_hz": track.meta.rate_hz, "first_frame": int(track.frames[0]) if n else None,
+        "dots": {s.name.lower(): int(np.sum(status == s)) for s in DotStatus},
+        "median_residual_px": float(np.nanmedian(track.residual_px[measured])) if measured.any() else None,
+        "median_residual_mm": float(np.nanmedian(track.residual_mm[measured])) if measured.any() else None,
+    }
+
+
 def track(
     session: Annotated[Path, typer.Argument(help="Session folder (calibration.toml + videos/ or images/).")],
     output: Annotated[Path | None, typer.Option("-o", "--output", help="Track file (default SESSION/track.npz).")] = None,
@@ -54,6 +73,7 @@ def track(
     config: Annotated[Path | None, typer.Option(help="TOML config file; options here override it.")] = None,
     restart: Annotated[bool, typer.Option(help="Discard a partial run instead of resuming it.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    as_json: Annotated[bool, typer.Option("--json", help=JSON_HELP)] = False,
 ) -> None:
     """Track the tape in every frame of SESSION and write labelled 3D trajectories."""
     from spinemocap.tracking import Progress, run_track
@@ -81,9 +101,12 @@ def track(
             update(p.done, p.failed, p.total)
 
         result = run_track(session, out, resolved, progress=on_progress, restart=restart)
+    echo = human_echo(as_json)
     for line in summary_lines(result):
-        typer.echo(line)
-    typer.echo(f"wrote {out}")
+        echo(line)
+    echo(f"wrote {out}")
+    if as_json:
+        emit_json("track", {**summary_dict(result), "output": str(out)})
 
 
 def register(app: typer.Typer) -> None:
