@@ -147,8 +147,14 @@ def test_image_session_without_a_rate_tracks_and_export_asks_for_fps(capture: Pa
     text = re.sub(r"(?m)^(fps|rate_hz|framerate)\s*=.*\n", "", calibration.read_text())
     calibration.write_text(text)
     out = tmp_path / "t.npz"
-    assert run(["track", str(session), "-o", str(out), "--frames", "0:2", "-q"]) == 0, capsys.readouterr().err
-    capsys.readouterr()
+    assert run(["track", str(session), "-o", str(out), "--frames", "0:2", "-q", "--json"]) == 0, \
+        capsys.readouterr().err
+    import json
+
+    captured = capsys.readouterr()
+    summary = json.loads(captured.out)  # --json: stdout is the summary alone, the lines go to stderr
+    assert summary["command"] == "track" and summary["frames"] == 2 and summary["rate_hz"] is None
+    assert "frames: 2 tracked" in captured.err
     track = read_track(out)
     assert track.meta.rate_hz is None and track.meta.version == 2
     assert run(["export", str(out), "--trc", str(tmp_path / "t.trc")]) == 2
@@ -163,3 +169,4 @@ def test_image_session_without_a_rate_tracks_and_export_asks_for_fps(capture: Pa
     assert run(["track", str(session), "-o", str(tmp_path / "f.npz"), "--config", str(config_file), "-q"]) == 6
     err = capsys.readouterr().err
     assert "needs the frame rate" in err and "--fps" in err
+    assert run(["inspect", str(out), "-o", str(tmp_path / "inspect"), "--overlays", "0"]) == 0  # plots over frames

@@ -63,14 +63,16 @@ def write_plots(track: Track, out_dir: Path) -> list[Path]:
     import matplotlib.pyplot as plt
 
     layout = track.layout
-    times = track.frames / track.meta.rate_hz
+    rate = track.meta.rate_hz  # None: the session stated no rate; plot over frame numbers
+    times = track.frames / rate if rate is not None else track.frames.astype(float)
+    time_label = "time (s)" if rate is not None else "frame"
     paths = []
     fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
     for k, axis_name in enumerate("xyz"):
         for d in range(layout.n_dots):
             axes[k].plot(times, track.positions_m[:, d, k] * 1000, lw=0.8)
         axes[k].set_ylabel(f"{axis_name} (mm)")
-    axes[-1].set_xlabel("time (s)")
+    axes[-1].set_xlabel(time_label)
     fig.suptitle("dot trajectories")
     fig.tight_layout()
     paths.append(out_dir / "trajectories.png")
@@ -81,7 +83,7 @@ def write_plots(track: Track, out_dir: Path) -> list[Path]:
     with np.errstate(all="ignore"):
         med = np.nanmedian(np.where(track.status == DotStatus.MEASURED, track.residual_px, np.nan), axis=1)
     ax.plot(times, med, ".-")
-    ax.set_xlabel("time (s)")
+    ax.set_xlabel(time_label)
     ax.set_ylabel("median residual (px)")
     fig.tight_layout()
     paths.append(out_dir / "residuals.png")
@@ -92,9 +94,9 @@ def write_plots(track: Track, out_dir: Path) -> list[Path]:
     bottom = np.zeros(len(times))
     for s in DotStatus:
         counts = np.sum(track.status == s, axis=1)
-        ax.bar(times, counts, bottom=bottom, width=1.0 / track.meta.rate_hz, label=s.name.lower())
+        ax.bar(times, counts, bottom=bottom, width=1.0 / rate if rate is not None else 1.0, label=s.name.lower())
         bottom += counts
-    ax.set_xlabel("time (s)")
+    ax.set_xlabel(time_label)
     ax.set_ylabel("dots")
     ax.legend(fontsize=7, ncol=5)
     fig.tight_layout()
