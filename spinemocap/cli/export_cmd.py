@@ -192,8 +192,10 @@ def export(
                              "rate_hz": trajectories.rate_hz, "up_axis": trajectories.up_axis, "outputs": outputs})
 
 
-POOR_REGISTRATION_MM = 10.0
-"""Registration RMS (tape vs model spine) above which ``export --opensim`` warns."""
+POOR_REGISTRATION_MM = 25.0
+"""Registration RMS (tape vs model spine) above which ``export --opensim`` warns (14–17 mm on the
+Christophy, passenger and Pose2Sim models with a nominal tape; 62 mm with ``--levels T4:S1`` on the
+passenger model)."""
 POOR_IK_MM = 10.0
 """IK marker RMS above which ``export --opensim`` warns."""
 
