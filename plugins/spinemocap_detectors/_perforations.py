@@ -97,34 +97,8 @@ class LatticeEvidence:
     surround: float
 
 
-def _lattice_holes(perf: Perforations, index: int, *, lattice_ratio: float,
-                   colour_tolerance: float) -> tuple[NDArray[np.intp], NDArray[np.bool_], float, NDArray[np.float64], float]:
-    """The perforations of component ``index`` and which of them form the lattice (:func:`lattice_evidence`).
-
-    Returns the hole indices (into ``perf``'s holes), whether each is a lattice hole, the median
-    hole area ``a``, the median hole colour and the median hole-to-ring contrast.
-    """
-    sel = np.flatnonzero((perf.parent == index) & perf.perforation)
-    none = np.zeros(len(sel), dtype=bool)
-    if len(sel) < 2:
-        return sel, none, 0.0, np.zeros(3), 0.0
-    area = perf.hole_px[sel].astype(np.float64)
-    a_med = float(np.median(area))
-    inside = perf.inside[sel]
-    hole_rgb = np.median(inside, axis=0)
-    contrast = float(np.linalg.norm(hole_rgb - np.median(perf.around[sel], axis=0)))
-    consistent = ((area >= 0.5 * a_med) & (area <= 2.0 * a_med)
-                  & (np.linalg.norm(inside - hole_rgb, axis=1) <= colour_tolerance * contrast))
-    lattice = np.zeros(len(sel), dtype=bool)
-    if np.count_nonzero(consistent) >= 2:
-        points = perf.centre[sel][consistent]
-        distance, _ = cKDTree(points).query(points, k=2)
-        lattice[np.flatnonzero(consistent)] = distance[:, 1] <= lattice_ratio * np.sqrt(a_med)
-    return sel, lattice, a_med, hole_rgb, contrast
-
-
 def lattice_evidence(perf: Perforations, index: int, colours: Image, *, lattice_ratio: float,
-                     colour_tolerance: float, same: NDArray[np.uint8] | None = None) -> LatticeEvidence:
+                     colour_tolerance: float) -> LatticeEvidence:
     """Perforation-lattice evidence of component ``index`` of ``perf`` (``colours``: the image it came from).
 
     A tape's perforations are holes of one size showing one colour — the skin under the tape,
@@ -132,65 +106,35 @@ def lattice_evidence(perf: Perforations, index: int, colours: Image, *, lattice_
     in size and content and lie scattered. Of the component's perforations, those *consistent*
     with the median one — area within ½…2× its area ``a``, mean colour within
     ``colour_tolerance`` × the median hole-to-ring contrast of the median hole colour — and with a
-    consistent neighbour within ``lattice_ratio`` · √a (centroids) are counted. Only the size of
-    the colour difference counts, never its sign: bright holes in dark tape and dark holes in
-    light tape are alike. ``same`` (the colour class before :func:`lattice_region` cut it) is left
-    out of the surroundings: a cut component's surroundings are what it lies on, not the
-    tape-coloured background it was cut from.
+    consistent neighbour within ``lattice_ratio`` · √a (centroids) are counted.
     """
-    sel, in_lattice, _, hole_rgb, contrast = _lattice_holes(perf, index, lattice_ratio=lattice_ratio,
-                                                            colour_tolerance=colour_tolerance)
-    if not in_lattice.any():
+    sel = np.flatnonzero((perf.parent == index) & perf.perforation)
+    if len(sel) < 2:
         return LatticeEvidence(0, 0.0, np.inf)
-    density = float(perf.hole_px[sel][in_lattice].sum()) / max(int(perf.area[index]), 1)
+    area = perf.hole_px[sel].astype(np.float64)
+    a_med = float(np.median(area))
+    inside = perf.inside[sel]
+    hole_rgb = np.median(inside, axis=0)
+    contrast = float(np.linalg.norm(hole_rgb - np.median(perf.around[sel], axis=0)))
+    consistent = ((area >= 0.5 * a_med) & (area <= 2.0 * a_med)
+                  & (np.linalg.norm(inside - hole_rgb, axis=1) <= colour_tolerance * contrast))
+    points = perf.centre[sel][consistent]
+    if len(points) < 2:
+        return LatticeEvidence(0, 0.0, np.inf)
+    distance, _ = cKDTree(points).query(points, k=2)
+    in_lattice = distance[:, 1] <= lattice_ratio * np.sqrt(a_med)
+    density = float(area[consistent][in_lattice].sum()) / max(int(perf.area[index]), 1)
     x0, y0 = perf.stats[index, cv2.CC_STAT_LEFT], perf.stats[index, cv2.CC_STAT_TOP]
     x1, y1 = x0 + perf.stats[index, cv2.CC_STAT_WIDTH], y0 + perf.stats[index, cv2.CC_STAT_HEIGHT]
     h, w = perf.components.shape
     rows, cols = slice(max(0, y0 - 3), min(h, y1 + 3)), slice(max(0, x0 - 3), min(w, x1 + 3))
     inner = (perf.components[rows, cols] == index).view(np.uint8)
     ring = u8(cv2.dilate(inner, disc(5))) & (1 - inner)
-    if same is not None:
-        ring &= 1 - same[rows, cols]
     surround = np.inf
     if ring.any():
         outside_rgb = np.median(colours[rows, cols][ring > 0], axis=0)
         surround = float(np.linalg.norm(hole_rgb - outside_rgb)) / max(contrast, 1.0)
     return LatticeEvidence(int(np.count_nonzero(in_lattice)), density, surround)
-
-
-def lattice_region(perf: Perforations, index: int, *, lattice_ratio: float, colour_tolerance: float,
-                   min_holes: int) -> NDArray[np.bool_] | None:
-    """The part of component ``index`` that the tape around its perforation lattice can cover, or None.
-
-    A tape whose colour is also that of something it touches — black tape against a dark
-    background at the body's silhouette, white tape against a bright wall, hair, clothing — is
-    one colour component with it, too large and too sparsely perforated to be tape. Its lattice
-    still shows where the tape is: lattice holes (:func:`lattice_evidence`) closer than
-    ``lattice_ratio`` · √a are joined by lines, the cells they enclose are filled, and the result
-    is grown by the tape's margin — the distance from the lattice holes to the component's edge
-    where the tape borders something else (the smallest such distance, between 1.5 and 2.5 hole
-    radii: a 50 mm kinesio tape's outer holes lie 2 radii from its edge). Returns None with fewer
-    than ``min_holes`` lattice holes.
-    """
-    sel, in_lattice, a_med, _, _ = _lattice_holes(perf, index, lattice_ratio=lattice_ratio,
-                                                  colour_tolerance=colour_tolerance)
-    if np.count_nonzero(in_lattice) < max(min_holes, 3):
-        return None
-    points = perf.centre[sel][in_lattice]  # (L, 2)
-    radius = float(np.sqrt(a_med / np.pi))
-    solid = (perf.components == index).view(np.uint8)
-    depth = cv2.distanceTransform(cv2.copyMakeBorder(solid, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0),
-                                  cv2.DIST_L2, 5)[1:-1, 1:-1]
-    h, w = solid.shape
-    ix = np.clip(np.rint(points[:, 0]).astype(np.int64), 0, w - 1)
-    iy = np.clip(np.rint(points[:, 1]).astype(np.int64), 0, h - 1)
-    margin = float(np.clip(np.min(depth[iy, ix]), 1.5 * radius, 2.5 * radius))
-    web = np.zeros((h, w), dtype=np.uint8)
-    for i, j in cKDTree(points).query_pairs(lattice_ratio * np.sqrt(a_med)):
-        cv2.line(web, tuple(np.rint(points[i]).astype(int)), tuple(np.rint(points[j]).astype(int)), 1, 1)
-    web |= u8(hole_labels(web)[0] > 0)  # the cells the lattice encloses
-    region = u8(cv2.dilate(web, disc(2 * round(margin) + 1)))
-    return (region > 0) & (solid > 0)
 
 
 def _hole_colours(holes: NDArray[np.int32], n_holes: int,

@@ -39,7 +39,6 @@ from spinemocap_detectors._perforations import (
     Perforations,
     find_perforations,
     lattice_evidence,
-    lattice_region,
     ring_contrast,
 )
 from spinemocap_detectors.colour import (
@@ -174,13 +173,8 @@ class ClassicalTapeDetector:
         agree = shown[same[ref]]
         picks: list[int] = agree[evidence[agree] >= 0.5 * evidence[agree].max()].tolist()
         learned = self.fit([images[i] for i in picks], [found[i][0] for i in picks], **options)
-        if learned._recall([images[i] for i in picks], [found[i][0] for i in picks]) < 0.5:
-            # the tape's colour is also the background's (black tape, dark backdrop): learn it
-            # against what the tape lies on, and let the perforation lattice pick the tape
-            options = {**options, "surroundings_px": max(3, round(0.02 * max(np.asarray(images[0]).shape[:2])))}
-            learned = self.fit([images[i] for i in picks], [found[i][0] for i in picks], **options)
         covered = learned._coverage([images[i] for i in picks])
-        if covered > self.max_tape_frac and not learned.colour.lattice:  # type: ignore[union-attr]
+        if covered > self.max_tape_frac:
             raise ValueError(f"the learned tape colour covers {100 * covered:.0f} % of the images: not a tape")
         # self-training: the learned colour finds the tape where clustering saw too few perforations
         masks = [learned.detect(image) for image in images]
@@ -190,13 +184,6 @@ class ClassicalTapeDetector:
             if refined._coverage([images[i] for i in seen]) <= max(2.0 * covered, 1e-3):
                 return refined, seen, [masks[i] for i in seen]
         return learned, picks, [found[i][0] for i in picks]
-
-    def _recall(self, images: Sequence[Image], masks: Sequence[Mask]) -> float:
-        """Share of the masks' pixels that the colour model calls tape (every 4th pixel)."""
-        assert self.colour is not None
-        hits = [np.count_nonzero(self.colour.classify(np.asarray(image)[::4, ::4]) & np.asarray(mask)[::4, ::4])
-                for image, mask in zip(images, masks, strict=True)]
-        return sum(hits) / max(sum(int(np.count_nonzero(np.asarray(m)[::4, ::4])) for m in masks), 1)
 
     def _coverage(self, images: Sequence[Image]) -> float:
         """Mean share of the pixels of ``images`` that the colour model calls tape (every 4th pixel)."""
@@ -272,7 +259,7 @@ class ClassicalTapeDetector:
         sets = [(k,) for k in range(n_clusters)] + [
             (i, j) for i in range(n_clusters) for j in range(i + 1, n_clusters) if close[i, j]]
         best: tuple[int, ...] | None = None
-        best_score, best_density = self.min_auto_holes - 1, np.inf  # a tie beats only a found tape
+        best_score = self.min_auto_holes - 1
         for members in sets:
             if fraction[list(members)].sum() < self.min_area_frac:
                 continue
@@ -284,50 +271,17 @@ class ClassicalTapeDetector:
             crop = u8(cv2.copyMakeBorder(binary[rows, cols], 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0))
             colours = u8(cv2.copyMakeBorder(small[rows, cols], 1, 1, 1, 1, cv2.BORDER_REPLICATE))
             holes, areas = hole_labels(crop, min_area_px=2, max_area_px=max_hole)
-            if len(areas) < best_score:  # cannot win: skip the contrast and the grouping
+            if len(areas) <= best_score:  # cannot win: skip the contrast and the grouping
                 continue
             perf = find_perforations(crop, colours, min_hole_px=2, max_hole_px=max_hole, contrast=self.hole_contrast,
                                      holes=(holes, areas))
-            same = crop
-            cut = self._cut_to_lattice(crop, perf, label_img.size, best_score)
-            if cut is not None:  # the tape merged with something of its colour: judge its lattice's part
-                perf = find_perforations(cut, colours, min_hole_px=2, max_hole_px=max_hole,
-                                         contrast=self.hole_contrast)
-            for index in np.flatnonzero(self._tape_like(perf, label_img.size) & (perf.count >= best_score)):
+            for index in np.flatnonzero(self._tape_like(perf, label_img.size) & (perf.count > best_score)):
                 evidence = lattice_evidence(perf, int(index), colours, lattice_ratio=self.lattice_ratio,
-                                            colour_tolerance=self.colour_tolerance, same=same)
-                # a tie goes to the denser lattice: the tape alone, not the tape and a shade of
-                # skin of nearly its colour (beige tape) with the same holes
-                better = evidence.holes > best_score or (evidence.holes == best_score
-                                                        and evidence.density > best_density)
-                if (better and evidence.density >= self.min_lattice_density
+                                            colour_tolerance=self.colour_tolerance)
+                if (evidence.holes > best_score and evidence.density >= self.min_lattice_density
                         and evidence.surround <= self.max_surround):
-                    best, best_score, best_density = members, evidence.holes, evidence.density
+                    best, best_score = members, evidence.holes
         return (None, 0) if best is None else (np.isin(labels, best), best_score)
-
-    def _cut_to_lattice(self, binary: NDArray[np.uint8], perf: Perforations, n_pixels: int,
-                        min_holes: int) -> NDArray[np.uint8] | None:
-        """``binary`` with each component that is too large or too sparsely perforated to be tape,
-        but encloses a perforation lattice, cut to the lattice's part (:func:`lattice_region`);
-        None when no component needed it.
-
-        The tape and something of its colour that it touches (a dark background behind black
-        tape at the body's silhouette) are one component; its lattice says where the tape is.
-        """
-        lo, _ = self.density_range
-        suspect = ((perf.count >= max(min_holes, 3)) & (perf.area >= max(self.min_area_frac * n_pixels, 4.0))
-                   & ((perf.area > self.max_tape_frac * n_pixels) | (perf.density < lo)))
-        suspect[0] = False
-        out: NDArray[np.uint8] | None = None
-        for index in np.flatnonzero(suspect).tolist():
-            region = lattice_region(perf, index, lattice_ratio=self.lattice_ratio,
-                                    colour_tolerance=self.colour_tolerance, min_holes=min_holes)
-            if region is None:
-                continue
-            if out is None:
-                out = binary.copy()
-            out[(perf.components == index) & ~region] = 0
-        return out
 
     def _tape_like(self, perf: Perforations, n_pixels: int) -> NDArray[np.bool_]:
         area, density = perf.area, perf.density
@@ -361,10 +315,9 @@ class ClassicalTapeDetector:
             table, bits = auto, 5
         tape_small = table[rgb_index(small, bits)].view(np.uint8)
         n_pixels = tape_small.size
-        closed = self._separate(_close(tape_small, 3), small)
-        judge = self.colour is None or self.colour.lattice
-        min_holes = self.min_holes if self.min_holes is not None else (1 if judge else 0)
-        if judge:  # judge the components by their perforations
+        closed = _close(tape_small, 3)
+        min_holes = self.min_holes if self.min_holes is not None else (1 if self.colour is None else 0)
+        if self.colour is None:  # judge the components by their perforations
             grouped = fill_holes(closed, max_area_px=0.01 * n_pixels)
             perf = find_perforations(tape_small, small, min_hole_px=2, max_hole_px=1e-3 * n_pixels,
                                      contrast=self.hole_contrast, group=grouped)
@@ -396,7 +349,7 @@ class ClassicalTapeDetector:
             near = cv2.resize(near_small, (X1 - X0, Y1 - Y0), interpolation=cv2.INTER_NEAREST)
             near = u8(cv2.dilate(near, disc(4 * scale + 1)))
             rows, cols = slice(Y0, Y1), slice(X0, X1)
-            found = self._piece(image[rows, cols], table, bits, near, min_holes, judge)
+            found = self._piece(image[rows, cols], table, bits, near, min_holes)
             if found is not None:
                 tape, holes, counted, max_hole = found
                 pieces.append((rows, cols, tape, holes, max_hole))
@@ -407,22 +360,8 @@ class ClassicalTapeDetector:
             out[rows, cols] |= _finish(image[rows, cols], tape, holes, max_hole, diameter)
         return out, evidence if pieces else 0
 
-    def _separate(self, tape_small: NDArray[np.uint8], small: Image) -> NDArray[np.uint8]:
-        """The reduced tape mask with components too large to be tape cut to their perforation
-        lattice (:meth:`_cut_to_lattice`); unchanged, at the cost of one labelling, when no
-        component's bounding box exceeds ``max_tape_frac`` of the image."""
-        n_pixels = tape_small.size
-        _, _, stats, _ = cv2.connectedComponentsWithStats(tape_small, connectivity=8)
-        box = stats[1:, cv2.CC_STAT_WIDTH].astype(np.int64) * stats[1:, cv2.CC_STAT_HEIGHT]
-        if not np.any(box > self.max_tape_frac * n_pixels):
-            return tape_small
-        perf = find_perforations(tape_small, small, min_hole_px=2, max_hole_px=1e-3 * n_pixels,
-                                 contrast=self.hole_contrast)
-        cut = self._cut_to_lattice(tape_small, perf, n_pixels, self.min_auto_holes)
-        return tape_small if cut is None else cut
-
     def _piece(self, roi: Image, table: NDArray[np.bool_], bits: int, near: NDArray[np.uint8],
-               min_holes: int, judge: bool) -> tuple[NDArray[np.uint8], NDArray[np.uint8], NDArray[np.int32], float] | None:
+               min_holes: int) -> tuple[NDArray[np.uint8], NDArray[np.uint8], NDArray[np.int32], float] | None:
         """Full-resolution tape pixels, enclosed holes and perforation areas of one component's box,
         or None if it is not perforated tape (too few perforations; without a colour model, also
         a perforation density out of range)."""
@@ -434,7 +373,7 @@ class ClassicalTapeDetector:
         solid = tape | (holes > 0).view(np.uint8)
         density = counted.sum() / max(int(np.count_nonzero(solid)), 1)
         lo, hi = self.density_range
-        if len(counted) < min_holes or (judge and len(counted) and not lo <= density <= hi):
+        if len(counted) < min_holes or (self.colour is None and len(counted) and not lo <= density <= hi):
             return None
         all_holes, _ = enclosed_holes(tape, max_area_px=max_hole)
         return tape, all_holes, counted, max_hole

@@ -65,15 +65,11 @@ class ColourLut:
     table : (2**(3 bits),) bool, True where a colour is tape
     bits : bits per channel (4–8)
     source : how the table was made (for the model file and reports)
-    lattice : the tape's colour is not unique in the scene (a black tape against a dark
-        background): the table was learned against the tape's surroundings only, and a
-        tape-coloured component is tape only where its perforations form a lattice
     """
 
     table: NDArray[np.bool_]
     bits: int = 6
     source: str = ""
-    lattice: bool = False
 
     def __post_init__(self) -> None:
         if not 4 <= self.bits <= 8:
@@ -91,8 +87,7 @@ class ColourLut:
 
 def fit_histogram_lut(images: Sequence[NDArray[np.uint8]], masks: Sequence[NDArray[np.bool_]], *,
                       bits: int = 6, smooth_bins: float = 1.0, ratio: float = 1.0,
-                      min_tape_fraction: float = 1e-6, source: str = "histogram",
-                      surroundings_px: int | None = None) -> ColourLut:
+                      min_tape_fraction: float = 1e-6, source: str = "histogram") -> ColourLut:
     """Learn a tape-colour table from images and their tape masks.
 
     Tape and non-tape pixel counts over the RGB cube are smoothed by a Gaussian of
@@ -101,10 +96,6 @@ def fit_histogram_lut(images: Sequence[NDArray[np.uint8]], masks: Sequence[NDArr
     training images — and ``n_tape`` carries at least ``min_tape_fraction`` of the tape pixels
     (colours never seen as tape stay non-tape). Hole pixels inside a mask that includes the holes
     are skin-coloured; the far larger skin count outside the masks outvotes them.
-
-    With ``surroundings_px``, only the non-tape pixels within that distance of a mask are counted
-    (the tape against what it lies on, not against a background of its own colour) and the
-    table is marked ``lattice``: its components need perforation evidence.
 
     Parameters
     ----------
@@ -122,19 +113,14 @@ def fit_histogram_lut(images: Sequence[NDArray[np.uint8]], masks: Sequence[NDArr
         if mask.shape != index.shape:
             raise ValueError(f"mask shape {mask.shape} differs from image shape {index.shape}")
         tape += np.bincount(index[mask], minlength=n_bins)
-        off = ~mask
-        if surroundings_px is not None:
-            near = cv2.dilate(mask.view(np.uint8), cv2.getStructuringElement(
-                cv2.MORPH_ELLIPSE, (2 * surroundings_px + 1, 2 * surroundings_px + 1)))
-            off &= near > 0
-        other += np.bincount(index[off], minlength=n_bins)
+        other += np.bincount(index[~mask], minlength=n_bins)
     if tape.sum() == 0:
         raise InputError("the training masks contain no tape pixels")
     shape = (1 << bits,) * 3
     h_tape = gaussian_filter(tape.reshape(shape), smooth_bins, mode="constant").ravel()
     h_other = gaussian_filter(other.reshape(shape), smooth_bins, mode="constant").ravel()
     table = (h_tape >= ratio * h_other) & (h_tape >= min_tape_fraction * tape.sum())
-    return ColourLut(table, bits, source, lattice=surroundings_px is not None)
+    return ColourLut(table, bits, source)
 
 
 @lru_cache(maxsize=4)
@@ -208,8 +194,7 @@ MAX_LUT_MEMBER_BYTES = (1 << 24) // 8 + 65_536
 
 def save_colour_lut(path: str | Path, lut: ColourLut) -> Path:
     """Write ``lut`` as an ``.npz`` (JSON meta + bit-packed table), atomically."""
-    meta = json.dumps({"format": FORMAT_NAME, "version": FORMAT_VERSION, "bits": lut.bits, "source": lut.source,
-                       "lattice": lut.lattice})
+    meta = json.dumps({"format": FORMAT_NAME, "version": FORMAT_VERSION, "bits": lut.bits, "source": lut.source})
     with atomic_path(path) as tmp, open(tmp, "wb") as handle:
         np.savez_compressed(handle, meta=np.frombuffer(meta.encode("utf-8"), dtype=np.uint8),
                             table=np.packbits(lut.table))
@@ -246,7 +231,4 @@ def load_colour_lut(path: str | Path) -> ColourLut:
     n_bins = 1 << (3 * bits)
     if packed.dtype != np.uint8 or packed.shape != ((n_bins + 7) // 8,):
         raise InputError(f"table has shape {packed.shape}, expected ({(n_bins + 7) // 8},) uint8", path=path)
-    lattice = meta.get("lattice", False)
-    if not isinstance(lattice, bool):
-        raise InputError(f"meta.lattice must be true or false, got {lattice!r}", path=path)
-    return ColourLut(np.unpackbits(packed)[:n_bins].astype(bool), bits, str(meta.get("source", "")), lattice)
+    return ColourLut(np.unpackbits(packed)[:n_bins].astype(bool), bits, str(meta.get("source", "")))
