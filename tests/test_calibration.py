@@ -120,7 +120,7 @@ def test_reads_pose2sim_file(tmp_path: Path, registry: Registry) -> None:
 
 # --- ordering and options -----------------------------------------------------------------------------
 def test_camera_tables_in_numeric_order(tmp_path: Path, registry: Registry) -> None:
-    doc = {f"cam_{i}": camera_table(f"C{i}") for i in (10, 2, 1, 0, 11, 3)}
+    doc = {f"cam_{i}": camera_table(f"C{i}", translation=[0.5 * i, -0.2, 3.0]) for i in (10, 2, 1, 0, 11, 3)}
     doc["metadata"] = {"adjusted": False}
     rig = read_calibration(write_doc(tmp_path / "c.toml", doc), readers=registry.calibration_readers.records())
     assert rig.names == ("C0", "C1", "C2", "C3", "C10", "C11")
@@ -231,7 +231,8 @@ BAD_DOCS: dict[str, tuple[Callable[[dict[str, Any]], None], list[str]]] = {
     "booleans for numbers": (_mutate(translation=[True, False, True]), ["[cam_1].translation", "numbers"]),
     "three distortions": (_mutate(distortions=[0.1, 0.0, 0.0]), ["[cam_1].distortions", "4 or 5"]),
     "distortions not a list": (_mutate(distortions=0.1), ["[cam_1].distortions", "4 or 5"]),
-    "fisheye": (_mutate(fisheye=True), ["[cam_1].fisheye", "not supported"]),
+    "fisheye with 5 coefficients": (_mutate(fisheye=True), ["[cam_1].distortions", "fisheye", "4 coefficients"]),
+    "fisheye not a boolean": (_mutate(fisheye="yes"), ["[cam_1].fisheye", "true or false"]),
     "stray top-level key": (lambda doc: doc.update(version=2), ["unexpected top-level key 'version'"]),
     "no cameras": (lambda doc: doc.clear(), ["no camera tables"]),
 }

@@ -103,7 +103,8 @@ def near_valid_calibrations(draw: st.DrawFn) -> dict[str, Any]:
     return doc
 
 
-VALID_CALIBRATION = tomli_w.dumps({"cam_0": _camera_table("A"), "cam_1": _camera_table("B")})
+VALID_CALIBRATION = tomli_w.dumps({"cam_0": _camera_table("A"),
+                                   "cam_1": {**_camera_table("B"), "translation": [-0.5, -0.2, 3.0]}})
 
 
 def _check_calibration(path: Path, registry: Registry) -> None:

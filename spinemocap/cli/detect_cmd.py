@@ -71,6 +71,8 @@ def detect(
     masks: Annotated[bool, typer.Option("--masks", help="Store the tape masks in the file.")] = False,
     overlay: Annotated[Path | None, typer.Option(help="Write overlay images (mask outline, dots) here.")] = None,
     trim: Annotated[bool, typer.Option("--trim", help="Trim cameras to the shortest frame count.")] = False,
+    translation_unit: Annotated[str, typer.Option(
+        help="Unit of the calibration's translations: m or mm (Anipose writes the board's unit).")] = "m",
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
 ) -> None:
     """Find the tape and its holes in every camera image of SESSION; write them to OUT."""
@@ -96,7 +98,7 @@ def detect(
     tape_detector = build_detector(registry, "tape", detector, tape_options)
     dot_detector = build_detector(registry, "dot", dots, dot_options)
     notes: list[str] = []
-    with open_session(session, cameras=camera_list, trim=trim) as sess:
+    with open_session(session, cameras=camera_list, trim=trim, translation_unit=translation_unit) as sess:
         indices = list((FrameRange.parse(frames) if frames else FrameRange()).indices(sess.n_frames))
         if not indices:
             raise SessionError(f"no frames selected (the session has {sess.n_frames})", path=session)

@@ -51,6 +51,8 @@ def track(
     scheduler: Annotated[str | None, typer.Option(help="Dask scheduler address.")] = None,
     fps: Annotated[float | None, typer.Option(help="Frame rate, when the session states none.")] = None,
     trim: Annotated[bool | None, typer.Option("--trim", help="Trim cameras to the shortest frame count.")] = None,
+    translation_unit: Annotated[str | None, typer.Option(
+        help="Unit of the calibration's translations: m or mm (Anipose writes the board's unit).")] = None,
     config: Annotated[Path | None, typer.Option(help="TOML config file; options here override it.")] = None,
     restart: Annotated[bool, typer.Option(help="Discard a partial run instead of resuming it.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
@@ -62,7 +64,7 @@ def track(
     overrides: dict[str, Any] = {
         "layout": layout, "rows": rows, "tape_detector": detector, "dot_detector": dots, "solver": solver,
         "mrf": mrf, "jobs": jobs, "temporal": temporal, "executor": executor, "scheduler": scheduler,
-        "fps": fps, "trim": trim or None,
+        "fps": fps, "trim": trim or None, "translation_unit": translation_unit,
         "frames": FrameRange.parse(frames).model_dump() if frames else None,
         "cameras": [c.strip() for c in cameras.split(",") if c.strip()] if cameras else None,
     }

@@ -116,7 +116,8 @@ def inspect(track: Track, out_dir: str | Path, *, session: str | Path | None = N
     if session_path.is_dir():
         rows = np.unique(np.linspace(0, len(track.frames) - 1, min(n_overlays, len(track.frames))).astype(int))
         rig, layout = track.rig, track.layout
-        with open_session(session_path, cameras=list(rig.names)) as s:
+        unit = track.meta.config.get("translation_unit", "m")  # tracks made before the option: metres
+        with open_session(session_path, cameras=list(rig.names), translation_unit=unit) as s:
             for row, (frame, images) in zip(rows, s.iter_frames([int(track.frames[r]) for r in rows]), strict=True):
                 if isinstance(images, FrameReadError):
                     continue

@@ -1,4 +1,4 @@
-"""Frozen pinhole cameras with OpenCV distortion, and rigs of synchronised cameras.
+"""Frozen cameras with OpenCV distortion (radial–tangential or fisheye), and rigs of synchronised cameras.
 
 Conventions: ``rotation_rodrigues`` and ``translation_m`` map world to camera coordinates,
 ``X_cam = R @ X_world + t`` (OpenCV, Anipose, Pose2Sim); pixels are ``(u, v)`` with the origin
@@ -16,7 +16,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
 from spinemocap._arrays import set_frozen
-from spinemocap.geometry.distortion import distort, undistort
+from spinemocap.geometry.distortion import distort_model, undistort_model
 
 FloatArray = NDArray[np.float64]
 
@@ -40,9 +40,11 @@ class Camera:
     name : str
     size_px : (2,) ints, ``(width, height)``
     matrix : (3, 3) intrinsics ``K``
-    distortion : (5,) ``(k1, k2, p1, p2, k3)``
+    distortion : (5,) ``(k1, k2, p1, p2, k3)``; for a fisheye camera ``(k1, k2, k3, k4, 0)``
     rotation_rodrigues : (3,) world→camera rotation
     translation_m : (3,) world→camera translation in metres
+    fisheye : OpenCV's fisheye model (``cv2.fisheye``, aniposelib ``FisheyeCamera``) instead of
+        the radial–tangential one
     """
 
     name: str
@@ -51,6 +53,7 @@ class Camera:
     distortion: FloatArray
     rotation_rodrigues: FloatArray
     translation_m: FloatArray
+    fisheye: bool = False
     rotation: FloatArray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -61,6 +64,9 @@ class Camera:
         if given.size not in (0, 4, 5):
             raise ValueError(f"distortion must have 4 or 5 coefficients, got {given.size}")
         dist[: given.size] = given
+        object.__setattr__(self, "fisheye", bool(self.fisheye))
+        if self.fisheye and dist[4] != 0:
+            raise ValueError("a fisheye camera has 4 distortion coefficients (k1, k2, k3, k4)")
         set_frozen(self, "distortion", dist, shape=(5,))
         set_frozen(self, "rotation_rodrigues", self.rotation_rodrigues, shape=(3,))
         set_frozen(self, "translation_m", self.translation_m, shape=(3,))
@@ -95,7 +101,7 @@ class Camera:
         with np.errstate(divide="ignore", invalid="ignore"):
             xy = cam[..., :2] / depth[..., None]
         xy = np.where((depth > 1e-9)[..., None], xy, np.nan)
-        return self.normalised_to_pixels(distort(xy, self.distortion))
+        return self.normalised_to_pixels(distort_model(xy, self.distortion, self.fisheye))
 
     def depth_m(self, points_m: ArrayLike) -> FloatArray:
         """Depth along the optical axis of world points ``(..., 3)`` → ``(...)``."""
@@ -118,7 +124,7 @@ class Camera:
 
     def undistort_points(self, pixels: ArrayLike) -> FloatArray:
         """Distorted pixels ``(..., 2)`` → undistorted normalised coordinates ``(..., 2)``."""
-        return undistort(self.pixels_to_normalised(pixels), self.distortion)
+        return undistort_model(self.pixels_to_normalised(pixels), self.distortion, self.fisheye)
 
     def undistort_pixels(self, pixels: ArrayLike) -> FloatArray:
         """Distorted pixels → ideal (undistorted) pixels of the same intrinsics."""

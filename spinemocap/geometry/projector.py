@@ -1,6 +1,8 @@
 """All cameras at once: projection of millimetre points with OpenCV distortion, and its Jacobian.
 
-The distortion polynomial is :mod:`spinemocap.geometry.distortion`'s, evaluated on stacked arrays.
+The distortion polynomials are :mod:`spinemocap.geometry.distortion`'s, evaluated on stacked arrays:
+radial–tangential for every camera, and the fisheye model only where a rig has fisheye cameras
+(selected per camera), so an all-pinhole rig is computed exactly as before.
 
 The fitting modules project the same few dozen points into every camera many times per frame;
 this stacks the rig's parameters so one call covers all cameras (no loop over cameras).
@@ -14,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from spinemocap.geometry.camera import Rig
-from spinemocap.geometry.distortion import distort_xy, distortion_jacobian
+from spinemocap.geometry.distortion import distort_xy, distortion_jacobian, fisheye_distort_xy, fisheye_jacobian
 
 FloatArray = NDArray[np.float64]
 
@@ -24,7 +26,8 @@ class Projector:
     """Stacked camera parameters, translations in millimetres.
 
     rotation : (C, 3, 3) world→camera; translation_mm : (C, 3); matrix : (C, 3, 3);
-    distortion : (C, 5) ``(k1, k2, p1, p2, k3)``; centres_mm : (C, 3); size_px : (C, 2) ``(w, h)``
+    distortion : (C, 5) ``(k1, k2, p1, p2, k3)`` (fisheye: ``(k1, k2, k3, k4, 0)``); centres_mm : (C, 3);
+    size_px : (C, 2) ``(w, h)``; fisheye : (C,) bool, the camera uses the fisheye model
     """
 
     rotation: FloatArray
@@ -33,6 +36,7 @@ class Projector:
     distortion: FloatArray
     centres_mm: FloatArray
     size_px: FloatArray
+    fisheye: NDArray[np.bool_]
 
     @classmethod
     def of(cls, rig: Rig) -> Projector:
@@ -43,6 +47,7 @@ class Projector:
             distortion=np.stack([c.distortion for c in rig]),
             centres_mm=np.stack([c.centre_m for c in rig]) * 1000.0,
             size_px=np.array([c.size_px for c in rig], dtype=float),
+            fisheye=np.array([c.fisheye for c in rig], dtype=bool),
         )
 
     @property
@@ -70,6 +75,10 @@ class Projector:
         k = self.distortion
         k1, k2, p1, p2, k3 = (self._expand(k[:, i], extra) for i in range(5))
         xd, yd, _, _ = distort_xy(x, y, k1, k2, p1, p2, k3)
+        if self.fisheye.any():
+            fish = self._expand(self.fisheye, extra)
+            fxd, fyd, _, _ = fisheye_distort_xy(x, y, k1, k2, p1, p2)  # (k1, k2, k3, k4) in the first four
+            xd, yd = np.where(fish, fxd, xd), np.where(fish, fyd, yd)
         m = self.matrix
         u = self._expand(m[:, 0, 0], extra) * xd + self._expand(m[:, 0, 1], extra) * yd + self._expand(m[:, 0, 2], extra)
         v = self._expand(m[:, 1, 1], extra) * yd + self._expand(m[:, 1, 2], extra)
@@ -88,6 +97,12 @@ class Projector:
         k1, k2, p1, p2, k3 = (k[..., i] for i in range(5))
         xd, yd, r2, radial = distort_xy(x, y, k1, k2, p1, p2, k3)
         dxd_dx, dxd_dy, dyd_dy = distortion_jacobian(x, y, k1, k2, p1, p2, k3, r2, radial)
+        if self.fisheye.any():
+            fish = self.fisheye[:, None]
+            fxd, fyd, scale, r = fisheye_distort_xy(x, y, k1, k2, p1, p2)  # (k1, k2, k3, k4) in the first four
+            fj = fisheye_jacobian(x, y, k1, k2, p1, p2, scale, r)
+            xd, yd = np.where(fish, fxd, xd), np.where(fish, fyd, yd)
+            dxd_dx, dxd_dy, dyd_dy = (np.where(fish, f, p) for f, p in zip(fj, (dxd_dx, dxd_dy, dyd_dy), strict=True))
         dyd_dx = dxd_dy
         m = self.matrix
         fx, skew, cx = m[:, 0, 0, None], m[:, 0, 1, None], m[:, 0, 2, None]

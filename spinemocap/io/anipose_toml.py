@@ -24,6 +24,12 @@ MAX_CAMERAS = 256
 _UNIT_SCALE = {"m": 1.0, "mm": 1e-3}
 
 MAX_CALIBRATION_BYTES = 5_000_000
+MIN_FOCAL_PER_SIDE, MAX_FOCAL_PER_SIDE, MAX_FOCAL_RATIO = 0.05, 1000.0, 5.0
+"""Plausible focal lengths: a multiple of the image's longer side, and at most this fx/fy ratio."""
+MAX_CAMERA_SPREAD_M = 50.0
+MIN_CAMERA_SPREAD_M = 0.02
+"""A rig whose cameras are farther apart than this (or all closer) has its translations in the wrong unit."""
+MIN_CAMERA_SEPARATION_M = 1e-6
 
 
 def natural_key(name: str) -> tuple[object, ...]:
@@ -68,6 +74,16 @@ def _numbers(value: Any, shape: tuple[int, ...], where: str, path: Path) -> np.n
     return array
 
 
+def _flat_vector(value: Any) -> Any:
+    """A (3, 1) column or (1, 3) row vector as a flat list (aniposelib and Pose2Sim accept both); else as given."""
+    if isinstance(value, list) and all(isinstance(row, list) for row in value):
+        if len(value) == 3 and all(len(row) == 1 for row in value):
+            return [row[0] for row in value]
+        if len(value) == 1 and len(value[0]) == 3:
+            return list(value[0])
+    return value
+
+
 def _whole_pixels(value: Any) -> bool:
     if isinstance(value, bool):
         return False
@@ -102,15 +118,33 @@ def _camera(table_name: str, table: dict[str, Any], path: Path, scale: float) ->
             f"[{label}].matrix is not an intrinsic matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0",
             path=path,
         )
+    fx, fy, cx, cy = matrix[0, 0], matrix[1, 1], matrix[0, 2], matrix[1, 2]
+    longest = max(width, height)
+    if not (MIN_FOCAL_PER_SIDE * longest <= min(fx, fy) and max(fx, fy) <= MAX_FOCAL_PER_SIDE * longest
+            and max(fx, fy) <= MAX_FOCAL_RATIO * min(fx, fy)):
+        raise CalibrationError(
+            f"[{label}].matrix has implausible focal lengths fx = {fx:.6g}, fy = {fy:.6g} px for a {width}×{height} "
+            f"image (expected {MIN_FOCAL_PER_SIDE:g}–{MAX_FOCAL_PER_SIDE:g}× the longer side, fx/fy within "
+            f"1/{MAX_FOCAL_RATIO:g}–{MAX_FOCAL_RATIO:g}); recalibrate the intrinsics", path=path)
+    if not (-width <= cx <= 2 * width and -height <= cy <= 2 * height):
+        raise CalibrationError(f"[{label}].matrix principal point ({cx:.6g}, {cy:.6g}) lies far outside the "
+                               f"{width}×{height} image; recalibrate the intrinsics", path=path)
+    fisheye = table.get("fisheye", False)
+    if not isinstance(fisheye, bool):
+        raise CalibrationError(f"[{label}].fisheye must be true or false, got {fisheye!r}", path=path)
     dist_raw = table["distortions"]
     n_dist = len(dist_raw) if isinstance(dist_raw, list) else -1
+    if fisheye and n_dist != 4:
+        raise CalibrationError(f"[{label}].distortions of a fisheye camera must have 4 coefficients (k1, k2, k3, k4)",
+                               path=path)
     if n_dist not in (4, 5):
         raise CalibrationError(f"[{label}].distortions must have 4 or 5 coefficients (k1, k2, p1, p2[, k3])", path=path)
     dist = _numbers(dist_raw, (n_dist,), f"[{label}].distortions", path)
-    if table.get("fisheye", False) not in (False, 0):
-        raise CalibrationError(f"[{label}].fisheye = true: fisheye cameras are not supported yet", path=path)
     rotation_raw = table["rotation"]
     rot = np.array(rotation_raw, dtype=object)
+    if rot.shape in ((3, 1), (1, 3)):  # a column vector, as some Pose2Sim files write it
+        rotation_raw = _flat_vector(rotation_raw)
+        rot = np.array(rotation_raw, dtype=object)
     if rot.shape == (3, 3):
         matrix_r = _numbers(rotation_raw, (3, 3), f"[{label}].rotation", path)
         if not (np.all(np.abs(matrix_r) <= 1.0 + 1e-5)  # before the products: no overflow
@@ -121,9 +155,9 @@ def _camera(table_name: str, table: dict[str, Any], path: Path, scale: float) ->
         rvec = _numbers(rotation_raw, (3,), f"[{label}].rotation (Rodrigues vector)", path)
         if np.any(np.abs(rvec) > 100) or np.linalg.norm(rvec) > 100:
             raise CalibrationError(f"[{label}].rotation is not a plausible Rodrigues vector", path=path)
-    tvec = _numbers(table["translation"], (3,), f"[{label}].translation", path) * scale
+    tvec = _numbers(_flat_vector(table["translation"]), (3,), f"[{label}].translation", path) * scale
     return Camera(name=name, size_px=(width, height), matrix=matrix, distortion=dist,
-                  rotation_rodrigues=rvec, translation_m=tvec)
+                  rotation_rodrigues=rvec, translation_m=tvec, fisheye=fisheye)
 
 
 def read_anipose_toml(path: str | Path, *, translation_unit: str = "m") -> Rig:
@@ -145,7 +179,10 @@ def rig_from_toml(text: str, *, path: str | Path, translation_unit: str = "m") -
     tables = {k: v for k, v in doc.items() if k != "metadata" and isinstance(v, dict)}
     stray = [k for k, v in doc.items() if k != "metadata" and not isinstance(v, dict)]
     if stray:
-        raise CalibrationError(f"unexpected top-level key {stray[0]!r} (cameras are tables like [cam_0])", path=path)
+        hint = (" — this looks like an Anipose config.toml; pass the calibration.toml it produced"
+                if "project" in doc or "calibration" in tables else "")
+        raise CalibrationError(f"unexpected top-level key {stray[0]!r} (cameras are tables like [cam_0]){hint}",
+                               path=path)
     if not tables:
         raise CalibrationError("no camera tables (expected [cam_0], [cam_1], …)", path=path)
     if len(tables) > MAX_CAMERAS:
@@ -160,5 +197,42 @@ def rig_from_toml(text: str, *, path: str | Path, translation_unit: str = "m") -
                 path=path,
             )
         seen[cam.name] = table_name
-    return Rig(tuple(cameras))
+    rig = Rig(tuple(cameras))
+    check_rig_plausible(rig, path=path, translation_unit=translation_unit)
+    return rig
+
+
+def check_rig_plausible(rig: Rig, *, path: str | Path, translation_unit: str = "m") -> None:
+    """Fail with a one-line :class:`CalibrationError` naming the fix for a rig no real capture has.
+
+    Cameras all at one pose (a file of intrinsics only, e.g. every camera at the identity), two cameras
+    at the same centre, and rigs spread over more than ``MAX_CAMERA_SPREAD_M`` (translations in
+    millimetres read as metres) or less than ``MIN_CAMERA_SPREAD_M`` (metres read as millimetres).
+    """
+    if len(rig) < 2:
+        return
+    centres = rig.centres_m  # (C, 3)
+    distance = np.linalg.norm(centres[:, None] - centres[None], axis=-1)  # (C, C)
+    rotations = np.stack([c.rotation for c in rig])
+    if np.all(distance < MIN_CAMERA_SEPARATION_M) and np.allclose(rotations, rotations[0], atol=1e-9):
+        raise CalibrationError(
+            "every camera has the same pose (rotation and translation"
+            + (" all zero" if np.allclose(rotations, np.eye(3)) and np.allclose(centres, 0) else "")
+            + "): the file holds intrinsics only; calibrate the extrinsics (e.g. spinemocap calibrate board)",
+            path=path)
+    apart = distance.copy()
+    np.fill_diagonal(apart, np.inf)
+    i, j = sorted(np.unravel_index(np.argmin(apart), apart.shape))
+    if apart[i, j] < MIN_CAMERA_SEPARATION_M:
+        raise CalibrationError(f"cameras {rig[i].name!r} and {rig[j].name!r} are at the same place; "
+                               "recalibrate the extrinsics", path=path)
+    spread = float(distance.max())
+    if spread > MAX_CAMERA_SPREAD_M and translation_unit == "m":
+        raise CalibrationError(
+            f"cameras are up to {spread:.4g} m apart, implausible for a capture volume: the translations are "
+            "probably in millimetres (Anipose writes the board's unit); pass --translation-unit mm", path=path)
+    if spread < MIN_CAMERA_SPREAD_M and translation_unit == "mm":
+        raise CalibrationError(
+            f"cameras are at most {spread * 1000:.4g} mm apart with --translation-unit mm: the translations are "
+            "probably in metres; pass --translation-unit m", path=path)
 

@@ -28,10 +28,10 @@ def rig_to_toml(rig: Rig, *, metadata: dict[str, object] | None = None) -> str:
             "name": cam.name,
             "size": [int(cam.size_px[0]), int(cam.size_px[1])],
             "matrix": cam.matrix.tolist(),
-            "distortions": cam.distortion.tolist(),
+            "distortions": (cam.distortion[:4] if cam.fisheye else cam.distortion).tolist(),
             "rotation": cam.rotation_rodrigues.tolist(),
             "translation": cam.translation_m.tolist(),
-            "fisheye": False,
+            "fisheye": cam.fisheye,
         }
     doc["metadata"] = {"adjusted": False, "error": 0.0, **(metadata or {})}
     return tomli_w.dumps(doc)

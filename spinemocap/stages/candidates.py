@@ -27,7 +27,7 @@ from scipy.spatial import cKDTree
 
 from spinemocap.errors import InputError
 from spinemocap.geometry import Rig
-from spinemocap.geometry.distortion import distort, undistort
+from spinemocap.geometry.distortion import distort, fisheye_distort, fisheye_undistort, undistort
 from spinemocap.types import CandidatePoints, FrameDetections
 
 FloatArray = NDArray[np.float64]
@@ -110,6 +110,7 @@ class _Frame:
     translation_m: FloatArray  # (C, 3)
     matrix: FloatArray  # (C, 3, 3)
     distortion: FloatArray  # (C, 5)
+    fisheye: NDArray[np.bool_]  # (C,)
     projection: FloatArray  # (C, 3, 4) [R | t]
     sizes_px: list[tuple[int, int]]  # per camera (width, height)
     pixels: list[FloatArray]  # per camera (N_c, 2), NaN rows for unusable blobs
@@ -132,7 +133,11 @@ class _Frame:
         depth = cam[..., 2]
         with np.errstate(divide="ignore", invalid="ignore"):
             xy = cam[..., :2] / depth[..., None]
-        xy = distort(xy, self.distortion.T[:, :, None])  # coefficients (5, C, 1) broadcast over points
+        if self.fisheye.any():
+            xy = np.where(self.fisheye[:, None, None], fisheye_distort(xy, self.distortion.T[:, :, None]),
+                          distort(xy, self.distortion.T[:, :, None]))
+        else:
+            xy = distort(xy, self.distortion.T[:, :, None])  # coefficients (5, C, 1) broadcast over points
         k = self.matrix[:, None]
         u = k[..., 0, 0] * xy[..., 0] + k[..., 0, 1] * xy[..., 1] + k[..., 0, 2]
         v = k[..., 1, 1] * xy[..., 1] + k[..., 1, 2]
@@ -313,13 +318,20 @@ def _prepare(rig: Rig, detections: FrameDetections, max_blobs: int) -> _Frame:
     y = (table[0, ..., 1] - k[..., 1, 2]) / k[..., 1, 1]
     x = (table[0, ..., 0] - k[..., 0, 2] - k[..., 0, 1] * y) / k[..., 0, 0]
     distortion = np.stack([cam.distortion for cam in rig])  # (C, 5)
+    fisheye = np.array([cam.fisheye for cam in rig], dtype=bool)  # (C,)
     with np.errstate(invalid="ignore"):
-        table[1] = undistort(np.stack([x, y], axis=-1), distortion.T[:, :, None])
+        if fisheye.any():  # each camera by its own model
+            pinhole = np.where(fisheye[:, None], 0.0, distortion)
+            table[1] = np.where(fisheye[:, None, None],
+                                fisheye_undistort(np.stack([x, y], axis=-1), distortion.T[:, :, None]),
+                                undistort(np.stack([x, y], axis=-1), pinhole.T[:, :, None]))
+        else:
+            table[1] = undistort(np.stack([x, y], axis=-1), distortion.T[:, :, None])
     normalised = [table[1, c, : len(px)] for c, px in enumerate(pixels)]
     usable = [np.flatnonzero(np.all(np.isfinite(xy), axis=1)) for xy in normalised]
     return _Frame(
         rotation=np.stack([c.rotation for c in rig]), translation_m=np.stack([c.translation_m for c in rig]),
-        matrix=matrix, distortion=distortion,
+        matrix=matrix, distortion=distortion, fisheye=fisheye,
         projection=rig.projections_normalised, sizes_px=[c.size_px for c in rig], pixels=pixels,
         table=table, normalised=normalised, usable=usable,
     )

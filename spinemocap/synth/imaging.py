@@ -5,6 +5,8 @@ so that every distorted pixel's undistorted ray falls inside it. For each output
 pixel ``p`` the map holds the canvas position ``K_r · undistort(K⁻¹ p)``; ``cv2.remap`` samples
 the colour bilinearly there and the id image by nearest neighbour. The undistortion is solved by
 fixed-point iteration to < 10⁻¹² (normalised units) on the full pixel grid once per camera.
+A fisheye camera (``cv2.fisheye`` model) is rendered the same way: the pinhole canvas covers its
+wider field of view, and the map inverts ``θd(θ)`` by Newton's method.
 """
 
 from __future__ import annotations
@@ -59,7 +61,16 @@ class DistortionMap:
         u, v = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
         yd = (v - k[1, 2]) / k[1, 1]
         xd = (u - k[0, 2] - k[0, 1] * yd) / k[0, 0]
-        x, y = _undistort_normalised(xd, yd, camera.distortion)
+        if camera.fisheye:  # cv2.fisheye model: the canvas is a pinhole of the same focal length, wider
+            from spinemocap.geometry.distortion import fisheye_undistort
+
+            xy = fisheye_undistort(np.stack([xd, yd], axis=-1), camera.distortion)
+            if not np.all(np.isfinite(xy)) or np.max(np.abs(xy)) > 3.0:
+                raise ValueError(f"camera {camera.name}: the fisheye field of view is too wide to render "
+                                 "through a pinhole canvas (at most ±71° from the axis)")
+            x, y = xy[..., 0], xy[..., 1]
+        else:
+            x, y = _undistort_normalised(xd, yd, camera.distortion)
         ui = k[0, 0] * x + k[0, 1] * y + k[0, 2]
         vi = k[1, 1] * y + k[1, 2]
         pad_l = int(np.ceil(max(0.0, -ui.min()))) + 2

@@ -3,7 +3,8 @@
 ``paper``: 6 global-shutter cameras, 2448×1600 px, 100 fps, 1 ms exposure, on a 180° arc of
 radius 2.5 m behind the subject (the paper's rig); a 12 mm lens on 3.45 µm pixels gives
 ``f ≈ 3500 px``. ``small``: the same arc at 612×400 px with a longer lens (``f = 1750 px``) so the
-holes stay ~7 px wide, for fast tests.
+holes stay ~7 px wide, for fast tests. ``small-fisheye``: 612×400 px fisheye lenses (OpenCV's
+fisheye model, ``f = 600 px``, ±35° across the diagonal) on a 1.2 m arc, for fisheye tests.
 
 Every camera gets realistic, slightly different intrinsics (fx/fy within 0.3 %, principal point
 within 1 % of the image size) and mild barrel distortion (``k1 ∈ [−0.12, −0.06]``,
@@ -42,11 +43,14 @@ class RigPreset:
     tape_step_mm: float = 1.0
     noise_dn: float = 1.5
     shot_noise_gain: float = 0.15
+    fisheye: bool = False
 
 
 RIG_PRESETS: dict[str, RigPreset] = {
     "paper": RigPreset("paper", (2448, 1600), 3500.0),
     "small": RigPreset("small", (612, 400), 1750.0, body_rings=100, body_columns=120),
+    "small-fisheye": RigPreset("small-fisheye", (612, 400), 600.0, radius_m=1.2, body_rings=100, body_columns=120,
+                               fisheye=True),
 }
 
 
@@ -111,8 +115,11 @@ def build_rig(preset: RigPreset, target_m: FloatArray, *, seed: int) -> Rig:
         cy = (h - 1) / 2 + rng.uniform(-0.01, 0.01) * h
         dist = np.array([rng.uniform(-0.12, -0.06), rng.uniform(0.02, 0.08),
                          rng.uniform(-3e-4, 3e-4), rng.uniform(-3e-4, 3e-4), 0.0])
+        if preset.fisheye:  # cv2.fisheye (k1, k2, k3, k4)
+            dist = np.array([rng.uniform(-0.05, 0.05), rng.uniform(-0.02, 0.02), rng.uniform(-0.005, 0.005),
+                             rng.uniform(-0.001, 0.001), 0.0])
         cams.append(Camera(name=base.name, size_px=preset.size_px,
                            matrix=np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]]),
                            distortion=dist, rotation_rodrigues=base.rotation_rodrigues,
-                           translation_m=base.translation_m))
+                           translation_m=base.translation_m, fisheye=preset.fisheye))
     return Rig(tuple(cams))
