@@ -3,7 +3,8 @@
 ``paper``: 6 global-shutter cameras, 2448×1600 px, 100 fps, 1 ms exposure, on a 180° arc of
 radius 2.5 m behind the subject (the paper's rig); a 12 mm lens on 3.45 µm pixels gives
 ``f ≈ 3500 px``. ``small``: the same arc at 612×400 px with a longer lens (``f = 1750 px``) so the
-holes stay ~7 px wide, for fast tests. ``small-fisheye``: 612×400 px fisheye lenses (OpenCV's
+holes stay ~7 px wide, for fast tests. ``half``: the paper's rig at half the resolution
+(1224×800 px, ``f = 1750 px``, the same field of view). ``small-fisheye``: 612×400 px fisheye lenses (OpenCV's
 fisheye model, ``f = 600 px``, ±35° across the diagonal) on a 1.2 m arc, for fisheye tests.
 
 Every camera gets realistic, slightly different intrinsics (fx/fy within 0.3 %, principal point
@@ -49,6 +50,7 @@ class RigPreset:
 RIG_PRESETS: dict[str, RigPreset] = {
     "paper": RigPreset("paper", (2448, 1600), 3500.0),
     "small": RigPreset("small", (612, 400), 1750.0, body_rings=100, body_columns=120),
+    "half": RigPreset("half", (1224, 800), 1750.0),
     "small-fisheye": RigPreset("small-fisheye", (612, 400), 600.0, radius_m=1.2, body_rings=100, body_columns=120,
                                fisheye=True),
 }
