@@ -93,7 +93,9 @@ class TrackConfig(BaseModel):
     frames: FrameRange = Field(default_factory=FrameRange)
     cameras: list[str] | None = Field(None, description="subset of calibrated cameras (default: all)")
     trim: bool = Field(False, description="trim cameras to the shortest frame count instead of failing")
-    translation_unit: Literal["m", "mm"] = "m"
+    translation_unit: Literal["m", "mm"] = Field("m", description="unit of the calibration's translations")
+    calibration: str | None = Field(None, description="calibration file to use instead of SESSION/calibration.toml "
+                                    "(e.g. one refined by calibrate refine)")
     fps: float | None = Field(None, gt=0, description="frame rate when the session does not state one")
     up_axis: str = Field("z", pattern=r"^-?[xyz]$")
     temporal: bool = Field(True, description="warm start from the previous frame; per-frame mode when false")

@@ -38,6 +38,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "spinemocap.cli.compare_cmd",
     "spinemocap.cli.benchmark_cmd",
     "spinemocap.cli.export_cmd",
+    "spinemocap.cli.calibrate_cmd",
 )
 
 

@@ -53,6 +53,11 @@ def track(
     trim: Annotated[bool | None, typer.Option("--trim", help="Trim cameras to the shortest frame count.")] = None,
     translation_unit: Annotated[str | None, typer.Option(
         help="Unit of the calibration's translations: m or mm (Anipose writes the board's unit).")] = None,
+    calibration: Annotated[Path | None, typer.Option(
+        help="Calibration file instead of SESSION/calibration.toml.")] = None,
+    refine_calibration: Annotated[bool, typer.Option(
+        "--refine-calibration", help="Track, refine the calibration from the tracked dots (calibrate refine), "
+        "and track again with the refined one; the track keeps both.")] = False,
     config: Annotated[Path | None, typer.Option(help="TOML config file; options here override it.")] = None,
     restart: Annotated[bool, typer.Option(help="Discard a partial run instead of resuming it.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
@@ -65,6 +70,7 @@ def track(
         "layout": layout, "rows": rows, "tape_detector": detector, "dot_detector": dots, "solver": solver,
         "mrf": mrf, "jobs": jobs, "temporal": temporal, "executor": executor, "scheduler": scheduler,
         "fps": fps, "trim": trim or None, "translation_unit": translation_unit,
+        "calibration": str(calibration) if calibration is not None else None,
         "frames": FrameRange.parse(frames).model_dump() if frames else None,
         "cameras": [c.strip() for c in cameras.split(",") if c.strip()] if cameras else None,
     }
@@ -83,9 +89,44 @@ def track(
             update(p.done, p.failed, p.total)
 
         result = run_track(session, out, resolved, progress=on_progress, restart=restart)
+    if refine_calibration:
+        result = _refine_and_track_again(session, out, resolved, result, quiet=quiet, restart=restart)
     for line in summary_lines(result):
         typer.echo(line)
     typer.echo(f"wrote {out}")
+
+
+def _refine_and_track_again(session: Path, out: Path, resolved: Any, first: Track, *, quiet: bool,
+                            restart: bool) -> Track:
+    """Refine the calibration from ``first`` (already written to ``out``), track again, store both calibrations."""
+    from dataclasses import replace
+
+    from spinemocap.calibration.refine import refine_from_session
+    from spinemocap.cli.calibrate_cmd import refinement_lines
+    from spinemocap.cli.progress import progress_bar
+    from spinemocap.io.calibration import rig_to_toml, write_calibration
+    from spinemocap.io.track import CalibrationRefinement, write_track
+    from spinemocap.tracking import Progress, run_track
+
+    refinement = refine_from_session(session, first.positions_m, first.status, first.frames, resolved)
+    for line in refinement_lines(refinement):
+        typer.echo(line)
+    refined_path = out.with_name(out.stem + "_refined_calibration.toml")
+    write_calibration(refinement.rig, refined_path, metadata={"adjusted": True,
+                                                              "generator": "spinemocap track --refine-calibration"})
+    again = resolved.model_copy(update={"calibration": str(refined_path), "translation_unit": "m"})
+    with progress_bar("tracking (refined calibration)", quiet=quiet) as update:
+
+        def on_progress(p: Progress) -> None:
+            update(p.done, p.failed, p.total)
+
+        second = run_track(session, out, again, progress=on_progress, restart=restart)
+    meta = second.meta.model_copy(update={"refinement": CalibrationRefinement(
+        original_calibration_toml=rig_to_toml(first.rig), summary=refinement.summary())})
+    final = replace(second, meta=meta)
+    write_track(out, final)
+    typer.echo(f"wrote the refined calibration to {refined_path}")
+    return final
 
 
 def register(app: typer.Typer) -> None:

@@ -227,5 +227,6 @@ def open_session(path: str | Path, **options: object) -> Session:
 
 
 def open_session_for(path: str | Path, config: TrackConfig) -> Session:
-    """Open a session as a tracking configuration selects it (cameras, trim, translation unit)."""
-    return Session(path, cameras=config.cameras, trim=config.trim, translation_unit=config.translation_unit)
+    """Open a session as a tracking configuration selects it (cameras, trim, calibration, translation unit)."""
+    return Session(path, cameras=config.cameras, trim=config.trim, calibration=config.calibration,
+                   translation_unit=config.translation_unit)

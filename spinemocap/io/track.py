@@ -17,6 +17,9 @@ entry              shape/dtype  meaning
 ``meta`` holds the format name and version, the session path, the frame rate, the up axis, the
 layout (as layout JSON), the calibration (as Anipose TOML text), the resolved configuration, and
 per frame its state (``ok`` or ``failed``), the failure reason and the stage diagnostics/timings.
+A track made with ``--refine-calibration`` also holds ``refinement``: the calibration before
+refinement and the refinement's report (``calibration`` is then the refined one); tracks without it
+are written exactly as before.
 Read it back with :func:`read_track`.
 """
 
@@ -53,6 +56,15 @@ class FrameRecord(BaseModel):
     timings_s: dict[str, float] = Field(default_factory=dict, description="seconds per stage")
 
 
+class CalibrationRefinement(BaseModel):
+    """How the track's calibration was refined from the tape, and the calibration before."""
+
+    model_config = ConfigDict(extra="forbid")
+    original_calibration_toml: str = Field(description="the calibration before refinement, as Anipose/Pose2Sim TOML")
+    summary: dict[str, Any] = Field(description="frames, points and observations used; per camera the "
+                                    "reprojection error before and after (px) and how far it moved")
+
+
 class TrackMeta(BaseModel):
     """Metadata of a spinemocap track file (the ``meta`` entry of the archive)."""
 
@@ -68,6 +80,9 @@ class TrackMeta(BaseModel):
     calibration_toml: str = Field(description="the calibration, as Anipose/Pose2Sim TOML")
     config: dict[str, Any] = Field(description="the resolved configuration the track was made with")
     frames: list[FrameRecord]
+    refinement: CalibrationRefinement | None = Field(
+        None, description="present when the calibration was refined from the tape (track --refine-calibration); "
+                          "calibration_toml is then the refined calibration")
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -89,6 +104,13 @@ class Track:
     @property
     def rig(self) -> Rig:
         return rig_from_toml(self.meta.calibration_toml, path="track calibration")
+
+    @property
+    def original_rig(self) -> Rig | None:
+        """The calibration before refinement (None unless the track was made with --refine-calibration)."""
+        if self.meta.refinement is None:
+            return None
+        return rig_from_toml(self.meta.refinement.original_calibration_toml, path="track original calibration")
 
     @property
     def trajectories(self) -> Trajectories:
@@ -127,7 +149,9 @@ def write_track(path: str | Path, track: Track) -> Path:
     t, d = track.status.shape
     if track.positions_m.shape != (t, d, 3) or len(track.frames) != t or len(track.meta.frames) != t:
         raise ValueError("track arrays and frame records disagree in shape")
-    meta = np.frombuffer(track.meta.model_dump_json().encode("utf-8"), dtype=np.uint8)
+    # without a refinement the meta is what format 1 always was (readers before the field read it)
+    exclude = {"refinement"} if track.meta.refinement is None else None
+    meta = np.frombuffer(track.meta.model_dump_json(exclude=exclude).encode("utf-8"), dtype=np.uint8)
     with atomic_path(path) as tmp, open(tmp, "wb") as handle:
         np.savez_compressed(
             handle, meta=meta, frames=track.frames.astype(np.int64), positions_m=track.positions_m.astype(np.float64),
