@@ -253,7 +253,7 @@ def _gauge(cams: FloatArray, reference: FloatArray) -> tuple[FloatArray, FloatAr
     """Mean centre (3,), mean rotation change (3,) and RMS centre spread of ``cams`` rows."""
     rot = Rotation.from_rotvec(cams[:, :3])
     centres = -np.einsum("nji,nj->ni", rot.as_matrix(), cams[:, 3:6])
-    change = (rot * Rotation.from_rotvec(reference[:, :3]).inv()).as_rotvec()
+    change = (Rotation.from_rotvec(reference[:, :3]).inv() * rot).as_rotvec()  # R_ref^T R: a whole-rig turn is the same for all
     mean = centres.mean(axis=0)
     spread = float(np.sqrt(np.mean(np.sum((centres - mean) ** 2, axis=1))))
     return mean, change.mean(axis=0), spread
@@ -261,11 +261,15 @@ def _gauge(cams: FloatArray, reference: FloatArray) -> tuple[FloatArray, FloatAr
 
 def adjust_points(rows: FloatArray, fisheye: BoolArray, free: BoolArray, points_m: FloatArray, cam_index: IntArray,
                   point_index: IntArray, pixels: FloatArray, *, loss: str = "huber", f_scale_px: float = 1.0,
-                  max_evaluations: int = 100, gauge_weight: float = 1e4) -> BundleResult:
+                  max_evaluations: int = 100, gauge_weight: float = 1e4, prior_sigma: FloatArray | None = None,
+                  prior_px: float = 0.1) -> BundleResult:
     """Adjust cameras and free 3D points to their observations, the gauge held by the initial rig.
 
     All cameras move; seven stiff residuals keep the rig's mean camera centre, mean rotation and RMS
     spread of the centres where the initial rig had them (``gauge_weight`` px per metre or radian).
+    With ``prior_sigma (15,)`` (the initial calibration's uncertainty per parameter), each free camera
+    parameter also has a prior residual ``prior_px · (p − p₀) / σ``: directions the observations
+    hardly constrain (e.g. a camera's distance against its focal length) stay where they were.
 
     Parameters
     ----------
@@ -289,13 +293,17 @@ def adjust_points(rows: FloatArray, fisheye: BoolArray, free: BoolArray, points_
         reproj = (project_rows(cams, fisheye, cam_index, pts[point_index]) - pixels).ravel()
         mean, change, spread = _gauge(cams, reference)
         gauge = gauge_weight * np.r_[mean - ref_mean, change, spread - ref_spread]
-        return np.concatenate([reproj, gauge])
+        prior = prior_weight * (x[:n_prior] - x0[:n_prior])
+        return np.concatenate([reproj, gauge, prior])
 
     x0 = np.concatenate([rows[:, free_idx].ravel(), np.asarray(points_m, dtype=float).ravel()])
     n_obs = len(pixels)
+    n_prior = n_cams * nf if prior_sigma is not None else 0
+    prior_weight = (np.tile(prior_px / np.asarray(prior_sigma, dtype=float)[free_idx], n_cams) if n_prior
+                    else np.zeros(0))
     ext_cols = np.flatnonzero(np.tile(free_idx < 6, n_cams))
     sparsity = _sparsity(n_obs, cam_index, point_index, nf, n_cams, 3, n_points)
-    sparsity = sp.vstack([sparsity, sp.csr_matrix((7, sparsity.shape[1]))]).tocsr()
+    sparsity = sp.vstack([sparsity, sp.csr_matrix((7 + n_prior, sparsity.shape[1]))]).tocsr()
     colour = np.concatenate([np.tile(np.arange(nf), n_cams), nf + np.tile(np.arange(3), n_points)])
 
     def gauge_jacobian(x: FloatArray) -> sp.csr_matrix:
@@ -312,8 +320,11 @@ def adjust_points(rows: FloatArray, fisheye: BoolArray, free: BoolArray, points_
             rows_.append(2 * n_obs + np.arange(7))
             cols_.append(np.full(7, col))
             vals_.append(gauge_weight * (gp - gm) / (2 * h))
+        rows_.append(2 * n_obs + 7 + np.arange(n_prior))
+        cols_.append(np.arange(n_prior))
+        vals_.append(prior_weight)
         return sp.csr_matrix((np.concatenate(vals_), (np.concatenate(rows_), np.concatenate(cols_))),
-                             shape=(2 * n_obs + 7, len(x)))
+                             shape=(2 * n_obs + 7 + n_prior, len(x)))
 
     initial = np.linalg.norm(residual(x0)[: 2 * n_obs].reshape(-1, 2), axis=1)
     result = _solve(residual, x0, sparsity, colour, loss=loss, f_scale=f_scale_px, max_evaluations=max_evaluations,

@@ -26,13 +26,14 @@ from spinemocap.types import DotStatus, FrameDetections
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 MIN_OBSERVATIONS_PER_CAMERA = 30
+"""Cameras that saw fewer tracked dots keep their calibration (reported with NaN errors)."""
 
 
 @dataclass(frozen=True, slots=True)
 class CameraRefinement:
     name: str
     n_observations: int
-    before_px: float  # mean reprojection error of the tracked dots, original calibration
+    before_px: float  # mean reprojection error of the tracked dots, original calibration (NaN: not refined)
     after_px: float  # after refinement (dots re-estimated too)
     moved_mm: float  # how far the camera centre moved
     turned_deg: float  # how far the camera turned
@@ -89,7 +90,8 @@ def match_observations(rig: Rig, positions_m: FloatArray, detections: FrameDetec
 
 
 def refine_rig(rig: Rig, positions_m: FloatArray, status: NDArray[np.int8], detections: Sequence[FrameDetections], *,
-               intrinsics: bool = False, match_px: float = 2.0, f_scale_px: float = 1.0) -> Refinement:
+               intrinsics: bool = True, match_px: float = 2.0, f_scale_px: float = 1.0, prior_deg: float = 0.01,
+               prior_mm: float = 0.5, prior_focal: float = 0.001, prior_centre_px: float = 0.1) -> Refinement:
     """Refine ``rig`` from tracked dots and the detections of the same frames.
 
     Parameters
@@ -97,7 +99,11 @@ def refine_rig(rig: Rig, positions_m: FloatArray, status: NDArray[np.int8], dete
     rig : the calibration the track was made with
     positions_m : (T, D, 3) tracked dots of the frames used; status : (T, D) their :class:`DotStatus`
     detections : T frames of 2D detections (every camera), in rig order
-    intrinsics : also refine focal lengths and principal points
+    intrinsics : also refine focal lengths and principal points (on by default: a focal length that is
+        off by 0.1 % otherwise moves the camera ~0.1 % of its distance along its axis to compensate)
+    prior_deg, prior_mm, prior_focal, prior_centre_px : the original calibration's uncertainty (rotation,
+        camera position, relative focal length, principal point): a weak prior that keeps what the dots
+        hardly constrain (a camera's distance against its focal length) near the original
     """
     use = np.where((status == DotStatus.MEASURED)[..., None], positions_m, np.nan)  # only measured dots
     all_cam, all_point, all_px, points = [], [], [], []
@@ -120,18 +126,37 @@ def refine_rig(rig: Rig, positions_m: FloatArray, status: NDArray[np.int8], dete
     cam_index, point_index = np.concatenate(all_cam), np.concatenate(all_point)
     pixels, points_m = np.concatenate(all_px), np.concatenate(points)
     counts = np.bincount(cam_index, minlength=len(rig))
-    few = [rig[c].name for c in range(len(rig)) if counts[c] < MIN_OBSERVATIONS_PER_CAMERA]
-    if few:
-        raise CalibrationError(f"cameras {', '.join(few)} saw fewer than {MIN_OBSERVATIONS_PER_CAMERA} tracked dots; "
-                               "use more frames (or leave the camera out with --cameras)")
+    active = np.flatnonzero(counts >= MIN_OBSERVATIONS_PER_CAMERA)  # cameras that saw enough dots move
+    if len(active) < 2:
+        raise CalibrationError(f"fewer than two cameras saw {MIN_OBSERVATIONS_PER_CAMERA} tracked dots; use more "
+                               "frames to refine from")
+    on = np.isin(cam_index, active)
+    remap = np.full(len(rig), -1)
+    remap[active] = np.arange(len(active))
+    cam_index, point_index, pixels = remap[cam_index[on]], point_index[on], pixels[on]
+    seen = np.bincount(point_index, minlength=len(points_m)) >= 2
+    renumber = np.cumsum(seen) - 1
+    keep = seen[point_index]
+    cam_index, point_index, pixels = cam_index[keep], renumber[point_index[keep]], pixels[keep]
+    points_m = points_m[seen]
     free = EXTRINSICS | FOCAL_AND_CENTRE if intrinsics else EXTRINSICS.copy()
-    rows = camera_rows(rig)
-    fisheye = np.array([c.fisheye for c in rig])
-    result = adjust_points(rows, fisheye, free, points_m, cam_index, point_index, pixels, f_scale_px=f_scale_px)
-    refined = rig_from_rows(result.rows, rig)
+    sub = rig.subset([rig[c].name for c in active])
+    rows = camera_rows(sub)
+    fisheye = np.array([c.fisheye for c in sub])
+    focal = rows[:, 6:8].mean()
+    sigma = np.r_[np.full(3, np.deg2rad(prior_deg)), np.full(3, prior_mm / 1000), np.full(2, prior_focal * focal),
+                  np.full(2, prior_centre_px), np.ones(5)]
+    result = adjust_points(rows, fisheye, free, points_m, cam_index, point_index, pixels, f_scale_px=f_scale_px,
+                           prior_sigma=sigma)
+    adjusted = {c.name: c for c in rig_from_rows(result.rows, sub)}
+    refined = Rig(tuple(adjusted.get(c.name, c) for c in rig))
     reports = []
     for c, (old, new) in enumerate(zip(rig, refined, strict=True)):
-        mine = cam_index == c
+        if remap[c] < 0:
+            reports.append(CameraRefinement(name=old.name, n_observations=int(counts[c]), before_px=float("nan"),
+                                            after_px=float("nan"), moved_mm=0.0, turned_deg=0.0))
+            continue
+        mine = cam_index == remap[c]
         turn = np.rad2deg(np.arccos(np.clip((np.trace(new.rotation @ old.rotation.T) - 1) / 2, -1, 1)))
         reports.append(CameraRefinement(name=old.name, n_observations=int(mine.sum()),
                                         before_px=float(result.initial_px[mine].mean()),
@@ -139,7 +164,7 @@ def refine_rig(rig: Rig, positions_m: FloatArray, status: NDArray[np.int8], dete
                                         moved_mm=float(np.linalg.norm(new.centre_m - old.centre_m) * 1000),
                                         turned_deg=float(turn)))
     names = ["rotation", "translation"] + (["focal length", "principal point"] if intrinsics else [])
-    return Refinement(rig=refined, cameras=tuple(reports), n_frames=len(detections), n_points=n_points,
+    return Refinement(rig=refined, cameras=tuple(reports), n_frames=len(detections), n_points=len(points_m),
                       n_observations=len(pixels), free=tuple(names))
 
 
@@ -153,7 +178,7 @@ def choose_frames(frames: NDArray[np.int64], status: NDArray[np.int8], max_frame
 
 def refine_from_session(session_path: str | Path, track_positions_m: FloatArray, track_status: NDArray[np.int8],
                         track_frames: NDArray[np.int64], config: object, *, max_frames: int = 40,
-                        intrinsics: bool = False, match_px: float = 2.0,
+                        intrinsics: bool = True, match_px: float = 2.0,
                         progress: Callable[[int, int], None] | None = None) -> Refinement:
     """Detect the dots again in up to ``max_frames`` tracked frames of the session and refine its rig.
 

@@ -20,6 +20,13 @@ def _squares(text: str) -> tuple[int, int]:
     return int(parts[0]), int(parts[1])
 
 
+def track_config_values(stored: dict[str, object]) -> dict[str, object]:
+    """The TrackConfig fields of a track's stored configuration (it also records notes, e.g. the colour learnt)."""
+    from spinemocap.config import TrackConfig
+
+    return {k: v for k, v in stored.items() if k in TrackConfig.model_fields}
+
+
 def refinement_lines(refinement: object) -> list[str]:
     """The per-camera table of a refinement: observations, reprojection before/after, movement."""
     from spinemocap.calibration.refine import Refinement
@@ -29,6 +36,9 @@ def refinement_lines(refinement: object) -> list[str]:
              f"{refinement.n_points} dots in {refinement.n_frames} frames",
              f"{'camera':<12}{'obs':>7}{'before px':>11}{'after px':>10}{'moved mm':>10}{'turned °':>10}"]
     for c in refinement.cameras:
+        if c.before_px != c.before_px:  # NaN: not refined
+            lines.append(f"{c.name:<12}{c.n_observations:>7}   not refined (too few tracked dots seen)")
+            continue
         lines.append(f"{c.name:<12}{c.n_observations:>7}{c.before_px:>11.3f}{c.after_px:>10.3f}"
                      f"{c.moved_mm:>10.3f}{c.turned_deg:>10.4f}")
     return lines
@@ -116,8 +126,8 @@ def refine(
     track: Annotated[Path, typer.Option("--track", help="Track file of the session.")],
     output: Annotated[Path, typer.Option("-o", "--output", help="Refined calibration TOML to write.")],
     max_frames: Annotated[int, typer.Option(help="Tracked frames to refine from (evenly spaced).")] = 40,
-    intrinsics: Annotated[bool, typer.Option("--intrinsics", help="Also refine focal lengths and principal "
-                                             "points.")] = False,
+    intrinsics: Annotated[bool, typer.Option("--intrinsics/--extrinsics-only", help="Also refine focal lengths "
+                                             "and principal points (held near the original by a prior).")] = True,
     match_px: Annotated[float, typer.Option(help="A blob within this of a tracked dot's projection is its view.")] = 2.0,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
 ) -> None:
@@ -131,13 +141,13 @@ def refine(
     if max_frames < 1:
         raise UsageError("--max-frames must be at least 1")
     tracked = read_track(track)
-    config = resolve_config(tracked.meta.config, source=str(track))
+    config = resolve_config(track_config_values(tracked.meta.config), source=str(track))
     with progress_bar("detecting", total=max_frames, quiet=quiet) as update:
         result = refine_from_session(session, tracked.positions_m, tracked.status, tracked.frames, config,
                                      max_frames=max_frames, intrinsics=intrinsics, match_px=match_px,
                                      progress=lambda done, total: update(done, 0, total))
     write_calibration(result.rig, output, metadata={"adjusted": True, "generator": "spinemocap calibrate refine",
-                                                    "refined_from": str(track)})
+                                                    "refined_from": str(track), "fps": tracked.meta.rate_hz})
     for line in refinement_lines(result):
         typer.echo(line)
     typer.echo(f"wrote {output}")

@@ -112,8 +112,8 @@ def _refine_and_track_again(session: Path, out: Path, resolved: Any, first: Trac
     for line in refinement_lines(refinement):
         typer.echo(line)
     refined_path = out.with_name(out.stem + "_refined_calibration.toml")
-    write_calibration(refinement.rig, refined_path, metadata={"adjusted": True,
-                                                              "generator": "spinemocap track --refine-calibration"})
+    write_calibration(refinement.rig, refined_path, metadata={
+        "adjusted": True, "generator": "spinemocap track --refine-calibration", "fps": first.meta.rate_hz})
     again = resolved.model_copy(update={"calibration": str(refined_path), "translation_unit": "m"})
     with progress_bar("tracking (refined calibration)", quiet=quiet) as update:
 
