@@ -15,6 +15,7 @@ nav:
   - Architecture: architecture.md
   - Data model: data_model.md
   - Command line: cli.md
+  - Calibration: calibration.md
   - Tape layouts: layouts.md
   - Plugins: plugins.md
   - Detection: detection.md
