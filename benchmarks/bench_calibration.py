@@ -1,0 +1,135 @@
+"""Calibration: `calibrate board` on rendered board recordings, and tracking with a perturbed calibration,
+with and without `track --refine-calibration`; prints tables (docs/benchmarks.md, "Calibration").
+
+    python benchmarks/bench_calibration.py board --preset half --frames 40 [--out DIR]
+    python benchmarks/bench_calibration.py refine --preset small --frames 100 --motion forward-bend [--out DIR]
+
+``board``: camera-centre errors against the true rig (in the origin board's frame, and after the best
+similarity transform, which separates the calibration from the pose of the one origin board).
+``refine``: mean 3D error (``evaluate_track``) of tracks made with the exact calibration, with the
+calibration perturbed (0.5 px and 1 px conditions; ``perturb_rig``), and with the perturbed one refined;
+raw, and after the best similarity transform of the whole track onto the ground truth (what is left
+when the world frame's own error — which no self-calibration can see — is taken out); ``--relative``
+perturbs only the cameras' poses relative to one another.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _similarity_aligned(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a (N, 3)`` moved by the similarity transform that best fits it onto ``b`` (Umeyama)."""
+    ma, mb = a.mean(0), b.mean(0)
+    u, s, vt = np.linalg.svd((b - mb).T @ (a - ma))
+    d = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
+    rot = u @ d @ vt
+    scale = np.trace(np.diag(s) @ d) / np.sum((a - ma) ** 2)
+    return scale * (a - ma) @ rot.T + mb
+
+
+def _cli(*args: object) -> tuple[str, float]:
+    t0 = time.perf_counter()
+    done = subprocess.run([sys.executable, "-m", "spinemocap.cli.main", *map(str, args), "-q"], capture_output=True,
+                          text=True)
+    if done.returncode:
+        raise SystemExit(done.stderr)
+    return done.stdout, time.perf_counter() - t0
+
+
+def board(args: argparse.Namespace, out: Path) -> None:
+    from spinemocap.io.anipose_toml import read_anipose_toml
+    from spinemocap.synth.board import make_board_capture
+
+    t0 = time.perf_counter()
+    info = make_board_capture(out / "board", preset=args.preset, n_frames=args.frames, seed=args.seed)
+    render_s = time.perf_counter() - t0
+    b = info.board
+    stdout, calib_s = _cli("calibrate", "board", out / "board", "-o", out / "calibration.toml", "--square-mm",
+                           b.square_m * 1000, "--marker-mm", b.marker_m * 1000, "--origin", "wall", "--origin-frame", 0)
+    print(stdout)
+    rig, truth = read_anipose_toml(out / "calibration.toml"), info.rig_in_board_frame
+    raw = np.linalg.norm(rig.centres_m - truth.centres_m, axis=1) * 1000
+    aligned = np.linalg.norm(_similarity_aligned(rig.centres_m, truth.centres_m) - truth.centres_m, axis=1) * 1000
+    focal = [100 * (a.matrix[0, 0] / t.matrix[0, 0] - 1) for a, t in zip(rig, truth, strict=True)]
+    print(f"{args.preset} ({truth[0].size_px[0]}×{truth[0].size_px[1]}), {args.frames} board poses: render "
+          f"{render_s:.0f} s, calibrate {calib_s:.0f} s")
+    print(f"{'camera':<8}{'centre mm':>11}{'aligned mm':>12}{'focal %':>9}")
+    for cam, r, a, f in zip(truth, raw, aligned, focal, strict=True):
+        print(f"{cam.name:<8}{r:>11.3f}{a:>12.3f}{f:>9.3f}")
+    print(f"{'max':<8}{raw.max():>11.3f}{aligned.max():>12.3f}")
+
+
+def refine(args: argparse.Namespace, out: Path) -> None:
+    from spinemocap.calibration.perturb import perturb_rig
+    from spinemocap.evaluation.tracks import evaluate_track
+    from spinemocap.io.anipose_toml import read_anipose_toml
+    from spinemocap.io.calibration import write_calibration
+    from spinemocap.io.ground_truth import load_ground_truth
+    from spinemocap.io.track import read_track
+    from spinemocap.synth import make_capture
+
+    session = out / "session"
+    make_capture(session, preset=args.preset, n_frames=args.frames, seed=args.seed, motion=args.motion)
+    truth = read_anipose_toml(session / "calibration.toml")
+    gt = load_ground_truth(session)
+
+    def errors(path: Path) -> tuple[float, float]:
+        track = read_track(path)
+        raw = evaluate_track(track, session).overall.mean_mm
+        p, g = track.positions_m, gt.dots_m[track.frames]
+        ok = np.all(np.isfinite(p), axis=-1)
+        aligned = np.linalg.norm(_similarity_aligned(p[ok], g[ok]) - g[ok], axis=1).mean() * 1000
+        return raw, aligned
+
+    _, dt = _cli("track", session, "-o", out / "exact.npz")
+    rows = [("exact calibration", "", *errors(out / "exact.npz"), dt)]
+    exact_points = read_track(out / "exact.npz").positions_m.reshape(-1, 3)
+    exact_points = exact_points[np.all(np.isfinite(exact_points), axis=1)]
+    for scale in (1.67, 3.33):
+        bad = perturb_rig(truth, rotation_deg=0.01 * scale, translation_mm=0.5 * scale, focal_rel=0.001 * scale,
+                          seed=1, relative=args.relative)
+        reproj = float(np.nanmean(np.linalg.norm(bad.project(exact_points) - truth.project(exact_points), axis=-1)))
+        path = out / f"perturbed_{scale}.toml"
+        write_calibration(bad, path, metadata={"fps": 100.0})
+        label = f"{0.01 * scale:.3f}°, {0.5 * scale:.2f} mm, {0.1 * scale:.2f} %"
+        _, dt = _cli("track", session, "-o", out / f"bad_{scale}.npz", "--calibration", path)
+        rows.append((f"perturbed ({reproj:.2f} px)", label, *errors(out / f"bad_{scale}.npz"), dt))
+        stdout, dt = _cli("track", session, "-o", out / f"ref_{scale}.npz", "--calibration", path,
+                          "--refine-calibration")
+        print(stdout)
+        rows.append((f"perturbed ({reproj:.2f} px), refined", label, *errors(out / f"ref_{scale}.npz"), dt))
+    print(f"{args.preset}, {args.frames} frames of {args.motion}{', relative perturbation' if args.relative else ''}")
+    print(f"{'calibration':<34}{'perturbation':<26}{'mean mm':>9}{'aligned mm':>12}{'track s':>9}")
+    for name, label, raw, aligned, dt in rows:
+        print(f"{name:<34}{label:<26}{raw:>9.3f}{aligned:>12.3f}{dt:>9.0f}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("what", choices=["board", "refine"])
+    parser.add_argument("--preset", default="half")
+    parser.add_argument("--frames", type=int, default=40)
+    parser.add_argument("--motion", default="forward-bend")
+    parser.add_argument("--seed", type=int, default=5)
+    parser.add_argument("--relative", action="store_true")
+    parser.add_argument("--out", type=Path, default=None)
+    args = parser.parse_args()
+    out = args.out if args.out is not None else Path(tempfile.mkdtemp(prefix="bench_calibration_"))
+    try:
+        (board if args.what == "board" else refine)(args, out)
+    finally:
+        if args.out is None:
+            shutil.rmtree(out, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
