@@ -17,13 +17,13 @@ from spinemocap.synth.board import make_board_capture
 from spinemocap.synth.presets import build_rig, rig_preset
 
 
-def _board_args(info) -> list[str]:  # noqa: ANN001
+def _board_args(info) -> list[str]:
     b = info.board
     return ["--square-mm", str(b.square_m * 1000), "--marker-mm", str(b.marker_m * 1000), "--squares",
             f"{b.squares_x}x{b.squares_y}", "--origin", "wall", "--origin-frame", "0"]
 
 
-def _check_board_calibration(recording: Path, info, tmp_path: Path, *, max_px: float, max_mm: float) -> None:  # noqa: ANN001
+def _check_board_calibration(recording: Path, info, tmp_path: Path, *, max_px: float, max_mm: float) -> None:
     out = tmp_path / "calibration.toml"
     assert run(["calibrate", "board", str(recording), "-o", str(out), "-q", *_board_args(info)]) == 0
     rig = read_anipose_toml(out)

@@ -101,7 +101,7 @@ def test_implausible_intrinsics_fail_in_one_line(overrides: dict, fragment: str)
 def test_cameras_at_one_place_fail() -> None:
     same = tomli_w.dumps({"cam_0": _table(name="A", rotation=[0, 0, 0], translation=[0, 0, 0]),
                           "cam_1": _table(name="B", rotation=[0, 0, 0], translation=[0, 0, 0])})
-    with pytest.raises(CalibrationError, match="all zero.*calibrate the extrinsics"):
+    with pytest.raises(CalibrationError, match=r"all zero.*calibrate the extrinsics"):
         rig_from_toml(same, path="c.toml")
     with pytest.raises(CalibrationError, match="'A' and 'B' are at the same place"):
         rig_from_toml(tomli_w.dumps({"cam_0": _table(name="A", rotation=[0, 0, 0], translation=[0, 0, 1]),

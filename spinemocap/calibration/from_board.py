@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from spinemocap.calibration.board import BoardDetection, BoardDetector, BoardSpec
-from spinemocap.calibration.bundle import N_CAM, adjust_board, camera_rows, rig_from_rows
+from spinemocap.calibration.bundle import N_CAM, adjust_board, rig_from_rows
 from spinemocap.errors import CalibrationError
 from spinemocap.geometry import Camera, Rig
 from spinemocap.geometry.camera import matrix_to_rodrigues

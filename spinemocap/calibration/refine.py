@@ -18,7 +18,13 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from spinemocap.calibration.bundle import EXTRINSICS, FOCAL_AND_CENTRE, adjust_points, camera_rows, rig_from_rows
+from spinemocap.calibration.bundle import (
+    EXTRINSICS,
+    FOCAL_AND_CENTRE,
+    adjust_points,
+    camera_rows,
+    rig_from_rows,
+)
 from spinemocap.errors import CalibrationError
 from spinemocap.geometry import Rig
 from spinemocap.types import DotStatus, FrameDetections

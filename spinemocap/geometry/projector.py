@@ -16,7 +16,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from spinemocap.geometry.camera import Rig
-from spinemocap.geometry.distortion import distort_xy, distortion_jacobian, fisheye_distort_xy, fisheye_jacobian
+from spinemocap.geometry.distortion import (
+    distort_xy,
+    distortion_jacobian,
+    fisheye_distort_xy,
+    fisheye_jacobian,
+)
 
 FloatArray = NDArray[np.float64]
 
