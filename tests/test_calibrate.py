@@ -39,18 +39,12 @@ def _check_board_calibration(recording: Path, info, tmp_path: Path, *, max_px: f
 
 
 def test_calibrate_board_recovers_the_rendered_rig(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    """6 cameras, 1224×800 (the paper's rig at half resolution), 40 board poses."""
+    """6 cameras, 1224×800 (the paper's rig at half resolution), 40 board poses. The 2448×1600 rig is
+    measured by ``benchmarks/bench_calibration.py board --preset paper`` (its render takes minutes)."""
     info = make_board_capture(tmp_path / "board", preset="half", n_frames=40, seed=0)
     _check_board_calibration(tmp_path / "board", info, tmp_path, max_px=0.2, max_mm=1.0)
     out = capsys.readouterr().out
     assert "mean reprojection error" in out and out.count("cam") >= 6
-
-
-@pytest.mark.slow
-def test_calibrate_board_paper_resolution(tmp_path: Path) -> None:
-    """6 cameras, 2448×1600 (the paper's rig)."""
-    info = make_board_capture(tmp_path / "board", preset="paper", n_frames=40, seed=0)
-    _check_board_calibration(tmp_path / "board", info, tmp_path, max_px=0.2, max_mm=1.0)
 
 
 def test_calibrate_board_warns_about_few_views_and_fails_clearly(tmp_path: Path,
