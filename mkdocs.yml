@@ -16,6 +16,7 @@ nav:
   - Data model: data_model.md
   - Command line: cli.md
   - When things go wrong: failures.md
+  - Calibration: calibration.md
   - Tape layouts: layouts.md
   - Plugins: plugins.md
   - Detection: detection.md
