@@ -146,8 +146,11 @@ def refine(
         result = refine_from_session(session, tracked.positions_m, tracked.status, tracked.frames, config,
                                      max_frames=max_frames, intrinsics=intrinsics, match_px=match_px,
                                      progress=lambda done, total: update(done, 0, total))
-    write_calibration(result.rig, output, metadata={"adjusted": True, "generator": "spinemocap calibrate refine",
-                                                    "refined_from": str(track), "fps": tracked.meta.rate_hz})
+    metadata: dict[str, object] = {"adjusted": True, "generator": "spinemocap calibrate refine",
+                                   "refined_from": str(track)}
+    if tracked.meta.rate_hz is not None:  # a session without a rate writes none
+        metadata["fps"] = tracked.meta.rate_hz
+    write_calibration(result.rig, output, metadata=metadata)
     for line in refinement_lines(result):
         typer.echo(line)
     typer.echo(f"wrote {output}")
