@@ -105,7 +105,9 @@ def test_a_rated_track_is_written_exactly_as_version_1_was(tmp_path: Path) -> No
     """The meta JSON of a track with a rate keeps version 1's keys, order and values."""
     import json
 
-    meta = json.loads(small_track().meta.model_dump_json())
+    path = write_track(tmp_path / "rated.npz", small_track())
+    with np.load(path) as data:
+        meta = json.loads(data["meta"].tobytes())
     assert list(meta) == ["format", "version", "spinemocap_version", "session", "rate_hz", "up_axis", "labels",
                           "layout_json", "calibration_toml", "config", "frames"]
     assert meta["version"] == 1 and meta["rate_hz"] == 100.0

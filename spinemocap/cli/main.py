@@ -77,6 +77,10 @@ for _module in COMMAND_MODULES:
 for _info in app.registered_commands:  # click would cut the listing's one-liners at ~45 columns
     if _info.short_help is None and _info.help is None and _info.callback is not None and _info.callback.__doc__:
         _info.short_help = _info.callback.__doc__.strip().split("\n\n")[0].replace("\n", " ")
+for _group in app.registered_groups:  # the same for command groups (calibrate, annotate, benchmark, …)
+    _typer_help = _group.typer_instance.info.help if _group.typer_instance is not None else None
+    if not isinstance(_group.short_help, str) and isinstance(_typer_help, str):
+        _group.short_help = _typer_help.strip().split("\n\n")[0].replace("\n", " ")
 
 
 def fail(error: SpinemocapError) -> typer.Exit:
