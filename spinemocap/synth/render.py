@@ -39,13 +39,23 @@ MAX_HOLES = 4096
 MAX_LIGHTS = 6
 EGL_PACKAGES = "libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri libgbm1"
 
-_VERTEX = """
+_CAMERA = """
 #version 330
 uniform mat3 rot;
 uniform vec3 trans;
 uniform vec4 intr;      // fx, fy, cx, cy of the render canvas
 uniform vec2 size;      // W, H of the render canvas
 uniform vec2 clip;      // near, far
+vec4 project(vec3 pc) {  // camera coordinates → clip space of the pinhole canvas
+    float n = clip.x, f = clip.y;
+    return vec4(2.0 * intr.x / size.x * pc.x + (2.0 * (intr.z + 0.5) / size.x - 1.0) * pc.z,
+                2.0 * intr.y / size.y * pc.y + (2.0 * (intr.w + 0.5) / size.y - 1.0) * pc.z,
+                ((f + n) * pc.z - 2.0 * f * n) / (f - n),
+                pc.z);
+}
+"""
+
+_VERTEX = _CAMERA + """
 in vec3 in_pos;
 in vec3 in_normal;
 in vec2 in_uv;
@@ -54,24 +64,14 @@ out vec3 v_normal;
 out vec2 v_uv;
 void main() {
     vec3 pc = rot * in_pos + trans;
-    float n = clip.x, f = clip.y;
-    gl_Position = vec4(2.0 * intr.x / size.x * pc.x + (2.0 * (intr.z + 0.5) / size.x - 1.0) * pc.z,
-                       2.0 * intr.y / size.y * pc.y + (2.0 * (intr.w + 0.5) / size.y - 1.0) * pc.z,
-                       ((f + n) * pc.z - 2.0 * f * n) / (f - n),
-                       pc.z);
+    gl_Position = project(pc);
     v_world = in_pos;
     v_normal = in_normal;
     v_uv = in_uv;
 }
 """
 
-_BALL_VERTEX = """
-#version 330
-uniform mat3 rot;
-uniform vec3 trans;
-uniform vec4 intr;
-uniform vec2 size;
-uniform vec2 clip;
+_BALL_VERTEX = _CAMERA + """
 in vec3 in_pos;
 in vec4 in_ball;        // centre xyz, radius
 flat out int v_instance;
@@ -80,11 +80,7 @@ out vec3 v_normal;
 void main() {
     vec3 world = in_ball.xyz + in_ball.w * in_pos;
     vec3 pc = rot * world + trans;
-    float n = clip.x, f = clip.y;
-    gl_Position = vec4(2.0 * intr.x / size.x * pc.x + (2.0 * (intr.z + 0.5) / size.x - 1.0) * pc.z,
-                       2.0 * intr.y / size.y * pc.y + (2.0 * (intr.w + 0.5) / size.y - 1.0) * pc.z,
-                       ((f + n) * pc.z - 2.0 * f * n) / (f - n),
-                       pc.z);
+    gl_Position = project(pc);
     v_world = world;
     v_normal = in_pos;
     v_instance = gl_InstanceID;
@@ -177,13 +173,7 @@ void main() {
 }
 """.replace("HOLE_BASE", str(HOLE_BASE))
 
-_PROP_VERTEX = """
-#version 330
-uniform mat3 rot;
-uniform vec3 trans;
-uniform vec4 intr;
-uniform vec2 size;
-uniform vec2 clip;
+_PROP_VERTEX = _CAMERA + """
 in vec3 in_pos;
 in vec3 in_normal;
 in vec3 in_colour;
@@ -192,11 +182,7 @@ out vec3 v_normal;
 out vec3 v_colour;
 void main() {
     vec3 pc = rot * in_pos + trans;
-    float n = clip.x, f = clip.y;
-    gl_Position = vec4(2.0 * intr.x / size.x * pc.x + (2.0 * (intr.z + 0.5) / size.x - 1.0) * pc.z,
-                       2.0 * intr.y / size.y * pc.y + (2.0 * (intr.w + 0.5) / size.y - 1.0) * pc.z,
-                       ((f + n) * pc.z - 2.0 * f * n) / (f - n),
-                       pc.z);
+    gl_Position = project(pc);
     v_world = in_pos;
     v_normal = in_normal;
     v_colour = in_colour;
