@@ -43,7 +43,8 @@ REFERENCE: dict[str, Any] = {
     "lighting": "studio", "motion_blur": True, "exposure_ms": 1.0, "noise_scale": 1.0, "image_format": "jpg",
     "jpeg_quality": 92, "video": False, "calibration_error_px": 0.3, "tape_stretch": 0.05, "skin_slide_mm": 3.0,
     "occluders": "none", "n_cams": None, "rate_hz": None, "rolling_shutter_ms": 0.0, "desync_ms": 0.0,
-    "start_s": 0.0, "video_codec": "mp4v", "video_bitrate_mbps": None, "furrow_mm": None,
+    "start_s": 0.0, "video_codec": "mp4v", "video_bitrate_mbps": None, "furrow_mm": None, "rows": None,
+    "tape_start_m": None,
 }
 
 
@@ -89,6 +90,7 @@ CONDITIONS: tuple[Condition, ...] = (
     Condition("mp4-1.5mbps", "camera", {"video": True, "video_codec": "mp4v", "video_bitrate_mbps": 1.5}),
     Condition("calibration-1px", "camera", {"calibration_error_px": 1.0}, quick=True),
     Condition("cameras-3", "camera", {"n_cams": 3}, quick=True),
+    Condition("cameras-2", "camera", {"n_cams": 2}, quick=True),
     Condition("cameras-12", "camera", {"n_cams": 12}),
     Condition("hd720", "camera", {"preset": "hd720"}),
     Condition("forward-bend-70", "motion", {"motion": "forward-bend", **_BEND}, quick=True),
@@ -101,6 +103,8 @@ CONDITIONS: tuple[Condition, ...] = (
     Condition("jogging", "motion", {"motion": "jogging"}, quick=True),
     Condition("stretch-10-slide-8mm", "skin motion", {"tape_stretch": 0.10, "skin_slide_mm": 8.0}),
     Condition("occluders-moderate", "occlusion", {"occluders": "moderate"}),
+    Condition("occluders-heavy", "occlusion", {"occluders": "heavy"}, quick=True),
+    Condition("tape-62-dots", "tape", {"rows": 25, "tape_start_m": 0.04}, quick=True),
     Condition("black-on-dark-cluttered", "hard", {"skin_tone": "fitzpatrick-6", "tape_colour": "black",
                                                   "background": "cluttered"}, quick=True),
     Condition("serve-blur-8ms", "hard", {"motion": "serve", "exposure_ms": 8.0}, quick=True),
@@ -196,7 +200,8 @@ def run_condition(condition: Condition, work_dir: Path, *, n_frames: int, seed: 
     visibility = [int(v) for v in load_ground_truth(session).visibility_counts()]
     t0 = time.perf_counter()
     try:
-        config = resolve_config({**(config_values or {}), "frames": {"start": 0, "stop": n_frames}})
+        layout = {"rows": settings["rows"]} if settings["rows"] is not None else {}  # the tape the user wears
+        config = resolve_config({**(config_values or {}), **layout, "frames": {"start": 0, "stop": n_frames}})
         track = run_track(session, session / "track.npz", config, restart=True)
         evaluation = evaluate_track(track, session)
     except (SpinemocapError, ImportError) as exc:

@@ -89,7 +89,7 @@ class CandidateParams:
     max_merge_rounds: int = 30
     resolve_shared_blobs: bool = True
     prune_dominated: bool = True
-    prune_unseen: bool = True
+    prune_unseen: bool = False
     visibility_angle_deg: float = 60.0
 
     def __post_init__(self) -> None:
@@ -288,14 +288,14 @@ def triangulate_candidates(rig: Rig, detections: FrameDetections,
         positions, blob_ids, err, n_dropped = _resolve_shared_blobs(frame, positions, blob_ids, err)
         diag["n_views_dropped"] = n_dropped
     if params.prune_dominated:
-        keep = ~dominated(blob_ids, err)
+        keep = ~dominated(blob_ids, err, by_error=len(active) > 2)
         positions, blob_ids, err = positions[keep], blob_ids[keep], err[keep]
     diag["n_dominated"] = n_merged - len(positions)
     normals = _normals(rig.centres_m, positions, blob_ids)
     if params.prune_unseen and len(positions):
         unseen = frame.missing_views(positions, blob_ids, normals, detections.masks,
                                      np.cos(np.deg2rad(params.visibility_angle_deg)), 2.0 * params.th1_px)
-        keep = unseen < np.sum(blob_ids >= 0, axis=1)
+        keep = ~(_conflicting(blob_ids, unseen >= np.sum(blob_ids >= 0, axis=1)))
         positions, blob_ids, err, normals = positions[keep], blob_ids[keep], err[keep], normals[keep]
         diag["n_unseen"] = int(np.sum(~keep))
     return finish(CandidatePoints(positions, blob_ids.astype(np.int32), normals, err))
@@ -529,29 +529,57 @@ def _resolve_shared_blobs(frame: _Frame, positions: FloatArray, blob_ids: IntArr
     return positions, blob_ids, err, dropped
 
 
-def dominated(blob_ids: IntArray, reproj_px: FloatArray) -> NDArray[np.bool_]:
+def dominated(blob_ids: IntArray, reproj_px: FloatArray, *, by_error: bool = True) -> NDArray[np.bool_]:
     """Points each of whose blobs is also used by a *better* point, (P,).
 
-    A point is better than another when it has more views or, with as many views, a smaller
-    reprojection error: for every blob, only the best point using it survives as a reason to keep
-    the blob's other users. ``blob_ids (P, C)``: blob per camera (−1 none); ``reproj_px (P,)``.
+    A point is better than another when it has more views or, with as many views and ``by_error``,
+    a smaller reprojection error: for every blob, only the best points using it survive as a
+    reason to keep the blob's other users. ``blob_ids (P, C)``: blob per camera (−1 none);
+    ``reproj_px (P,)``.
+
+    Without ``by_error`` only views count. That is right when only two cameras see the tape:
+    every point then has two views and one residual degree of freedom (its distance from the
+    epipolar line), and where the epipolar lines run along the tape's rows (two cameras looking
+    at the back from beside each other) a pairing of two neighbouring dots of a row fits as well
+    as the right one, to within the blobs' centre noise — ranking by the error would drop real
+    dots for such ghosts at random, while blob exclusion in the program tells them apart.
     """
     n_points, n_cams = blob_ids.shape
     views = np.sum(blob_ids >= 0, axis=1)
-    # Rank points by (views desc, error asc): rank 0 is the best point overall.
-    order = np.lexsort((np.arange(n_points), reproj_px, -views))
-    rank = np.empty(n_points, dtype=np.int64)
-    rank[order] = np.arange(n_points)
     out = np.ones(n_points, dtype=bool)
     for c in range(n_cams):
         seen = np.flatnonzero(blob_ids[:, c] >= 0)
         if len(seen) == 0:
             continue
         blob = blob_ids[seen, c]
-        best = np.full(int(blob.max()) + 1, n_points, dtype=np.int64)
-        np.minimum.at(best, blob, rank[seen])  # best rank among the users of each blob
-        out[seen] &= best[blob] < rank[seen]
+        n_blobs = int(blob.max()) + 1
+        most = np.zeros(n_blobs, dtype=np.int64)
+        np.maximum.at(most, blob, views[seen])  # most views among the users of each blob
+        error = np.where(views[seen] == most[blob], reproj_px[seen] if by_error else 0.0, np.inf)
+        least = np.full(n_blobs, np.inf)
+        np.minimum.at(least, blob, error)  # smallest error among those users
+        better = (most[blob] > views[seen]) | (by_error & (reproj_px[seen] > least[blob]))
+        out[seen] &= better
     return out & (views > 0)
+
+
+def _conflicting(blob_ids: IntArray, suspect: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """The ``suspect`` points that share a blob with a point that is not suspect, (P,).
+
+    A blob shows one dot: when a suspect point (one that cameras should have seen but did not)
+    competes for a blob with an unsuspected point, the latter explains it. A suspect point that
+    no unsuspected point competes with stays — a hole that relief or a partial cover hides from
+    a camera that faces it is still a hole, and the program's blob exclusion decides the rest.
+    """
+    out = np.zeros(len(blob_ids), dtype=bool)
+    if not suspect.any():
+        return out
+    for c in range(blob_ids.shape[1]):
+        blob = blob_ids[:, c]
+        claimed = np.zeros(int(blob.max()) + 2, dtype=bool)
+        claimed[blob[(blob >= 0) & ~suspect]] = True
+        out |= suspect & (blob >= 0) & claimed[np.maximum(blob, 0)] & (blob >= 0)
+    return out
 
 
 def _normals(centres_m: FloatArray, positions: FloatArray, blob_ids: IntArray) -> FloatArray:
