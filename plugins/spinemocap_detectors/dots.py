@@ -148,11 +148,22 @@ class CentroidDotDetector:
         if len(hole_pixels) < self.min_area_px:
             return Dots2D.empty()
         s0 = np.median(hole_pixels, axis=0)
+        tapes = t0[None, :]
+        around = _surround_colour(roi, mask, 2 * self.window_px + 4)
+        if around is not None and np.linalg.norm(s0 - around) > 0.75 * np.linalg.norm(around - t0):
+            # What split off is as far from the skin around the tape as the tape is: a patterned
+            # tape (stripes of several colours). The holes show the skin around the tape; the rest
+            # is tape of several colours, each pixel on the line from its own tape colour to the
+            # skin (kept only if the tape's colours are distinct, not one colour's shading).
+            pattern = _pattern_colours(tape_pixels, around)
+            if pattern is not None:
+                s0, tapes = pattern
+                t0 = tapes[0]
         axis = s0 - t0
         norm2 = float(axis @ axis)
         if norm2 < self.min_contrast**2:
             return Dots2D.empty()
-        alpha = (roi - t0) @ (axis / norm2)  # (h, w) coverage by the global colours
+        alpha = _coverage(roi.reshape(-1, 3), tapes, s0[None, :]).reshape(roi.shape[:2]).astype(np.float32)
         seeds_mask = cv2.erode(mask, disc(3), borderType=cv2.BORDER_CONSTANT, borderValue=0)
         seeds = ((alpha > self.threshold) & (seeds_mask > 0)).astype(np.uint8)
         n, labels, stats, _ = cv2.connectedComponentsWithStats(seeds, connectivity=4)
@@ -188,7 +199,10 @@ class CentroidDotDetector:
         s_b = np.where(core_n[:, None] >= 3, core_sum / np.maximum(core_n, 1)[:, None], s_scaled)
         axis_b = s_b - t_b  # (B, 3)
         norm2_b = np.maximum(np.sum(axis_b**2, axis=1), 1.0)
-        a_local = np.sum((colours - t_b[wl]) * axis_b[wl], axis=1) / norm2_b[wl]
+        if len(tapes) == 1:
+            a_local = np.sum((colours - t_b[wl]) * axis_b[wl], axis=1) / norm2_b[wl]
+        else:  # a patterned ring is no one tape colour: each pixel takes its own, as in step 1
+            a_local = _coverage(colours, tapes, s_b[wl])
         weight = np.clip(a_local, 0.0, 1.0)
         yy, xx = np.nonzero(in_window)
         m0 = _sums(wl, weight, n_blobs)
@@ -305,6 +319,60 @@ class CentroidDotDetector:
                 if np.sum((arcs.centres_px[a] - arcs.centres_px[b]) ** 2) < radius2[a]:
                     score[b] = 0.0
         return score
+
+
+def _surround_colour(roi: FloatArray, mask: NDArray[np.uint8], width_px: int) -> FloatArray | None:
+    """Median colour of a band ``width_px`` wide just outside the mask (the skin around the tape), or None."""
+    band = (cv2.dilate(mask, disc(2 * width_px + 1)) > 0) & (cv2.dilate(mask, disc(3)) == 0)
+    if np.count_nonzero(band) < 20:
+        return None
+    return np.asarray(np.median(roi[band], axis=0), dtype=np.float64)
+
+
+def _pattern_colours(tape_pixels: FloatArray, skin: FloatArray, k: int = 2) -> tuple[FloatArray, FloatArray] | None:
+    """Hole colour and ``k`` tape colours of a patterned tape, given the colour of the skin around it.
+
+    Hole pixels are those Otsu's threshold on the distance to ``skin`` puts near it (the hole
+    colour is their median); the others are clustered (k-means) into the tape's colours, largest
+    cluster first. None when too few pixels fall on either side.
+    """
+    dist = np.linalg.norm(tape_pixels - skin, axis=1)
+    top = float(dist.max())
+    if top <= 0:
+        return None
+    scaled = np.clip(dist * (255.0 / top), 0, 255).astype(np.uint8).reshape(-1, 1)
+    otsu, _ = cv2.threshold(scaled, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+    near = dist <= otsu * top / 255.0
+    far = tape_pixels[~near][::2].astype(np.float32)
+    if np.count_nonzero(near) < 3 or len(far) < 10 * k:
+        return None
+    criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER, 20, 0.5)
+    cv2.setRNGSeed(0)
+    _, labels, centres = cv2.kmeans(far, k, None, criteria, 3, cv2.KMEANS_PP_CENTERS)
+    order = np.argsort(-np.bincount(labels.ravel(), minlength=k))
+    hole, tapes = np.median(tape_pixels[near], axis=0), centres[order].astype(np.float64)
+    spread = np.linalg.norm(tapes[1:] - tapes[0], axis=1)
+    if np.any(spread < 0.5 * np.linalg.norm(skin - tapes[0])):
+        return None
+    return hole, tapes
+
+
+def _coverage(colours: FloatArray, tapes: FloatArray, skin: FloatArray) -> FloatArray:
+    """Skin coverage of each colour ``(P, 3)`` on the segment from its nearest tape colour to the skin.
+
+    ``tapes (K, 3)``; ``skin (P, 3)`` or ``(1, 3)``. With one tape colour this is the linear
+    mixture coordinate ``(x − T)·(S − T)/|S − T|²``; with several (a patterned tape) each pixel
+    uses the segment ``T_k → S`` it lies closest to.
+    """
+    best = np.zeros(len(colours))
+    best_d = np.full(len(colours), np.inf)
+    for t in tapes:
+        axis = skin - t
+        a = np.sum((colours - t) * axis, axis=1) / np.maximum(np.sum(axis * axis, axis=1), 1.0)
+        d = np.linalg.norm(colours - t - np.clip(a, 0.0, 1.0)[:, None] * axis, axis=1)
+        pick = d < best_d
+        best[pick], best_d[pick] = a[pick], d[pick]
+    return best
 
 
 def _fill_enclosed(mask: NDArray[np.uint8], max_area_px: float) -> NDArray[np.uint8]:
