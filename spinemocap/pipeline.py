@@ -114,6 +114,7 @@ class FramePipeline:
         t4 = time.perf_counter()
         timings["fit"] = t4 - t3
         diagnostics["energies"] = energies_record(fit)
+        diagnostics.update(camera_residuals_record(fit))
         if not np.any(fit.status != DotStatus.MISSING):
             return FrameResult(frame, None, "model fit failed", diagnostics, timings)
         return FrameResult(frame, fit, "", diagnostics, timings)
@@ -166,6 +167,17 @@ def energies_record(fit: TapeFit) -> dict[str, float]:
 
 
 _TEMPLATE_SOURCES = {"search": 0.0, "warm": 1.0, "plain": 2.0}
+
+
+def camera_residuals_record(fit: TapeFit) -> dict[str, list[Any]]:
+    """Per camera (rig order), as the track file stores them: ``camera_dots``, the dots the camera
+    supports, and ``camera_residual_px``, their median reprojection residual (``None`` for none)."""
+    dist = np.asarray(fit.camera_residual_px)  # (C, D), NaN where the camera does not support the dot
+    if dist.shape[0] == 0:
+        return {}
+    finite = np.isfinite(dist)
+    medians = [float(np.median(row[ok])) if ok.any() else None for row, ok in zip(dist, finite, strict=True)]
+    return {"camera_dots": [int(n) for n in finite.sum(axis=1)], "camera_residual_px": medians}
 
 
 def _gray(image: Image) -> NDArray[np.float32]:

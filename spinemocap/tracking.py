@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
 import shutil
 import threading
@@ -28,7 +29,7 @@ from spinemocap.io.atomic import fsync_path, write_atomic, write_text_atomic
 from spinemocap.io.layout_file import layout_to_json, resolve_layout
 from spinemocap.io.lock import output_lock
 from spinemocap.io.outputs import check_output_file
-from spinemocap.io.session import open_session_for
+from spinemocap.io.session import log_session, open_session_for
 from spinemocap.io.track import FrameRecord, Track, make_meta, write_track
 from spinemocap.layout import TapeLayout
 from spinemocap.pipeline import (
@@ -40,6 +41,9 @@ from spinemocap.pipeline import (
 )
 from spinemocap.plugin.registry import Registry
 from spinemocap.stages.temporal import fill_gaps
+from spinemocap.types import DotStatus
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True, slots=True)
@@ -232,11 +236,16 @@ def run_track(session_path: str | Path, out_path: str | Path, config: TrackConfi
         rig = session.rig
         rate_hz = session_rate_hz(session, config)
         frames = config.frames.indices(session.n_frames)
+        log_session(session, fps_option=config.fps)
     if len(frames) == 0:
         raise ConfigError(f"no frames to track: range {config.frames.start}:{config.frames.stop} is outside "
                           f"the session's {session.n_frames} frames")
     check_filter(config, rate_hz)
     layout = resolve_layout(config.layout, rows=config.rows, layouts=registry.layouts)
+    log.info("tracking %s: %d frames (%d:%d:%d of %d), cameras %s, layout %s, frame rate %s", session_path,
+             len(frames), frames.start, frames.stop, frames.step, session.n_frames, ", ".join(rig.names), layout.name,
+             "unknown" if rate_hz is None else f"{rate_hz:g} Hz")
+    log.debug("tracking configuration: %s", json.dumps(_work_config(config), sort_keys=True))
     from spinemocap.io.calibration import rig_to_toml
 
     fingerprint = _fingerprint(session_path, config, layout_to_json(layout), rig_to_toml(rig))
@@ -288,6 +297,10 @@ def _run_locked(session_path: Path, out_path: Path, partial: Path, config: Track
             done[chunk[0]] = loaded
     resumed = sum(len(c.frames) for c in done.values())
     todo = [c for c in chunks if c[0] not in done]
+    if resumed:
+        log.info("resuming: %d of %d frames are already done in %s", resumed, len(frames), partial)
+    log.debug("%d chunks of up to %d frames to run (executor %s, %d jobs)", len(todo), config.chunk_frames,
+              config.executor, config.jobs)
 
     def report() -> None:
         if progress is not None:
@@ -311,6 +324,7 @@ def _run_locked(session_path: Path, out_path: Path, partial: Path, config: Track
                                      tape_detector=tape_detector):
             live["frames"] = live["failed"] = 0
             _save_chunk(partial / f"chunk_{int(chunk_result.frames[0]):09d}.npz", chunk_result, fingerprint)
+            log_chunk(chunk_result)
             done[int(chunk_result.frames[0])] = chunk_result
             report()
     except (KeyboardInterrupt, UserInterrupt):
@@ -322,13 +336,20 @@ def _run_locked(session_path: Path, out_path: Path, partial: Path, config: Track
     positions = np.concatenate([c.positions_m for c in ordered])
     status = np.concatenate([c.status for c in ordered])
     if config.temporal:
+        before = int(np.sum(status == DotStatus.GAP_FILLED))
         positions, status = fill_gaps(positions, status, max_gap_frames=config.max_gap_frames)
+        log.debug("gap filling (up to %d frames): %d dot-frames filled", config.max_gap_frames,
+                  int(np.sum(status == DotStatus.GAP_FILLED)) - before)
     if config.filter is not None and rate_hz is not None:  # check_filter refused a filter without a rate
         from spinemocap.filtering import butterworth_zero_lag
+
+        log.debug("low-pass filter: %g Hz, order %d, at %g Hz", config.filter.cutoff_hz, config.filter.order,
+                  rate_hz / config.frames.step)
 
         positions = butterworth_zero_lag(positions, rate_hz / config.frames.step, config.filter.cutoff_hz,
                                          order=config.filter.order)
     records = [FrameRecord.model_validate(r) for c in ordered for r in c.records]
+    _log_summary(records, status)
     meta = make_meta(session=session_path, rate_hz=rate_hz, up_axis=config.up_axis, layout=layout, rig=rig,
                      config={**config.model_dump(mode="json"), "tape_detector_adaptation": learn_note},
                      frames=records)
@@ -337,9 +358,42 @@ def _run_locked(session_path: Path, out_path: Path, partial: Path, config: Track
                   residual_px=np.concatenate([c.residual_px for c in ordered]),
                   residual_mm=np.concatenate([c.residual_mm for c in ordered]))
     write_track(out_path, track)
+    log.info("wrote %s", out_path)
     shutil.rmtree(partial, ignore_errors=True)
     fsync_path(out_path.parent)
     return track
+
+
+def log_chunk(chunk: ChunkResult) -> None:
+    """Log a finished chunk: each failed frame with its reason (info), the chunk's stage times (debug).
+
+    Logged in the process that collects the chunks, so it works for every executor (worker processes
+    and Dask workers do not share the command's log handlers).
+    """
+    failed = [r for r in chunk.records if r["state"] == "failed"]
+    for record in failed:
+        log.info("frame %d failed: %s", record["frame"], record["reason"])
+    if log.isEnabledFor(logging.DEBUG) and len(chunk.frames):
+        times: dict[str, float] = {}
+        for record in chunk.records:
+            for stage, seconds in record["timings_s"].items():
+                times[stage] = times.get(stage, 0.0) + seconds
+        n = len(chunk.records)
+        per_frame = ", ".join(f"{stage} {1000 * total / n:.0f}" for stage, total in times.items())
+        log.debug("frames %d–%d: %d tracked, %d failed; ms per frame: %s", int(chunk.frames[0]),
+                  int(chunk.frames[-1]), n - len(failed), len(failed), per_frame or "none")
+
+
+def _log_summary(records: Sequence[FrameRecord], status: np.ndarray) -> None:
+    failed = [r for r in records if r.state == "failed"]
+    counts = {s.name.lower(): int(np.sum(status == s)) for s in DotStatus}
+    log.info("tracked %d of %d frames (%d failed); dot-frames by status: %s", len(records) - len(failed),
+             len(records), len(failed), ", ".join(f"{k} {v}" for k, v in counts.items()))
+    reasons: dict[str, int] = {}
+    for record in failed:
+        reasons[record.reason] = reasons.get(record.reason, 0) + 1
+    for reason, n in sorted(reasons.items(), key=lambda item: -item[1]):
+        log.debug("failed ×%d: %s", n, reason)
 
 
 def session_tape_detector(session_path: Path, config: TrackConfig, frames: Sequence[int],
@@ -352,7 +406,12 @@ def session_tape_detector(session_path: Path, config: TrackConfig, frames: Seque
     if not config.learn_tape_colour or "weights" in config.tape_detector_options:
         return detector, "none (disabled or weights given)"
     with open_session_for(session_path, config) as session:
-        return learn_from_session(detector, session, frames, config.learn_frames)
+        detector, note = learn_from_session(detector, session, frames, config.learn_frames)
+    if note.startswith("not learned"):
+        log.warning("tape detector %s: %s; tracking with its default colours", config.tape_detector, note)
+    else:
+        log.info("tape detector %s: %s", config.tape_detector, note)
+    return detector, note
 
 
 def _execute(session: Path, config: TrackConfig, chunks: list[list[int]], registry: Registry, layout: TapeLayout,

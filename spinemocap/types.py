@@ -87,6 +87,8 @@ class TapeFit:
     failure : why the fit was rejected (:class:`FitFailure`; ``NONE`` for a kept fit)
     template_source : how the template was initialised: ``"search"``, ``"warm"`` (previous frame),
         ``"plain"``, or ``""`` when no template was placed
+    camera_residual_px : (C, D) pixel distance of each dot to its blob in each camera, NaN where the
+        camera does not support the dot; ``(0, D)`` when not computed (a fit with nothing to fit)
     """
 
     positions_m: FloatArray
@@ -96,10 +98,13 @@ class TapeFit:
     energies: dict[str, float] = field(default_factory=dict)
     failure: FitFailure = FitFailure.NONE
     template_source: str = ""
+    camera_residual_px: FloatArray | None = None
 
     def __post_init__(self) -> None:
         set_frozen(self, "positions_m", self.positions_m, shape=(None, 3))
         n = len(self.positions_m)
+        set_frozen(self, "camera_residual_px",
+                   np.zeros((0, n)) if self.camera_residual_px is None else self.camera_residual_px, shape=(None, n))
         set_frozen(self, "status", self.status, dtype=np.int8, shape=(n,))
         set_frozen(self, "n_cams", self.n_cams, dtype=np.int16, shape=(n,))
         set_frozen(self, "residual_px", self.residual_px, shape=(n,))

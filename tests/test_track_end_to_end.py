@@ -134,7 +134,10 @@ def test_inspect_writes_overlays_plots_and_report(capture: Path, tmp_path: Path)
     # A measured dot is drawn where it projects: the overlay differs from the raw image there.
     raw = cv2.imread(str(capture / "images" / "cam3" / "000000.png"))
     drawn = cv2.imread(str(out / "overlays" / "000000_cam3.jpg"))
-    assert raw.shape == drawn.shape and np.abs(raw.astype(int) - drawn.astype(int)).max() > 100
+    # (the small frame gets a labelled zoom panel on its right: tests/test_inspect_report.py)
+    assert raw.shape[0] == drawn.shape[0] and drawn.shape[1] > raw.shape[1]
+    drawn = drawn[:, : raw.shape[1]]
+    assert np.abs(raw.astype(int) - drawn.astype(int)).max() > 100
 
 
 def test_image_session_without_a_rate_tracks_and_export_asks_for_fps(capture: Path, tmp_path: Path,

@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal
@@ -29,6 +30,8 @@ from spinemocap.calibration.bundle import N_CAM, adjust_board, rig_from_rows
 from spinemocap.errors import CalibrationError
 from spinemocap.geometry import Camera, Rig
 from spinemocap.geometry.camera import matrix_to_rodrigues
+
+log = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
 Origin = Literal["floor", "wall", "camera"]
@@ -181,6 +184,9 @@ def calibrate_board(detections: dict[tuple[int, int], BoardDetection], names: tu
     fisheye = np.zeros(n_cams, bool)
     first = adjust_board(rows, fisheye, free, poses, cam_index, view_index, board_points, pixels, fixed_camera=root)
     keep = first.residual_px < max(OUTLIER_PX, 5 * float(np.median(first.residual_px)))
+    log.debug("board calibration: robust bundle adjustment over %d corners in %d frames: mean %.3f px; %d "
+              "outlying corners left out", len(pixels), len(frames), float(first.residual_px.mean()),
+              int((~keep).sum()))
     second = adjust_board(first.rows, fisheye, free, first.extra, cam_index[keep], view_index[keep],
                           board_points[keep], pixels[keep], fixed_camera=root, loss="linear")
     # 5. world axes
@@ -214,6 +220,8 @@ def calibrate_board(detections: dict[tuple[int, int], BoardDetection], names: tu
         n_views = len(per_cam[c])
         warning = (f"only {n_views} board views (at least {min_views} recommended): record the board longer in "
                    "front of this camera" if n_views < min_views else "")
+        if warning:
+            log.warning("camera %s: %s", names[c], warning)
         reports.append(CameraReport(name=names[c], n_views=n_views, n_corners=int(errors.size),
                                     reprojection_px=float(errors.mean()), p95_px=float(np.percentile(errors, 95)),
                                     warning=warning))

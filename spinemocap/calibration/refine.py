@@ -11,6 +11,7 @@ centre, mean rotation and RMS spread of the centres are held.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +29,8 @@ from spinemocap.calibration.bundle import (
 from spinemocap.errors import CalibrationError
 from spinemocap.geometry import Rig
 from spinemocap.types import DotStatus, FrameDetections
+
+log = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -136,6 +139,9 @@ def refine_rig(rig: Rig, positions_m: FloatArray, status: NDArray[np.int8], dete
     if len(active) < 2:
         raise CalibrationError(f"fewer than two cameras saw {MIN_OBSERVATIONS_PER_CAMERA} tracked dots; use more "
                                "frames to refine from")
+    for lacking in np.flatnonzero(counts < MIN_OBSERVATIONS_PER_CAMERA):
+        log.warning("calibration refinement: camera %s saw %d tracked dots (fewer than %d); it keeps its "
+                    "calibration", rig[int(lacking)].name, counts[lacking], MIN_OBSERVATIONS_PER_CAMERA)
     on = np.isin(cam_index, active)
     remap = np.full(len(rig), -1)
     remap[active] = np.arange(len(active))
@@ -170,6 +176,9 @@ def refine_rig(rig: Rig, positions_m: FloatArray, status: NDArray[np.int8], dete
                                         moved_mm=float(np.linalg.norm(new.centre_m - old.centre_m) * 1000),
                                         turned_deg=float(turn)))
     names = ["rotation", "translation"] + (["focal length", "principal point"] if intrinsics else [])
+    log.debug("calibration refinement: %d observations of %d dots in %d frames; mean residual %.3f → %.3f px",
+              len(pixels), len(points_m), len(detections), float(result.initial_px.mean()),
+              float(result.residual_px.mean()))
     return Refinement(rig=refined, cameras=tuple(reports), n_frames=len(detections), n_points=len(points_m),
                       n_observations=len(pixels), free=tuple(names))
 

@@ -112,9 +112,6 @@ def board(
     for report in result.cameras:
         typer.echo(f"{report.name:<12}{report.n_views:>7}{report.n_corners:>9}{report.reprojection_px:>9.3f}"
                    f"{report.p95_px:>9.3f}")
-    for report in result.cameras:
-        if report.warning:
-            typer.echo(f"warning: camera {report.name}: {report.warning}", err=True)
     typer.echo(f"mean reprojection error {result.mean_reprojection_px:.3f} px ({result.n_outliers} outlying corners "
                f"left out); world from the board of frame {result.origin_frame} ({result.origin})")
     typer.echo(f"wrote {output}; overlays in {out_dir}")

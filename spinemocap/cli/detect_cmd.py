@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
@@ -16,6 +17,8 @@ from spinemocap.types import Dots2D, FrameDetections
 
 if TYPE_CHECKING:
     from spinemocap.plugin.registry import Registry
+
+log = logging.getLogger(__name__)
 
 
 def parse_options(pairs: list[str] | None, what: str) -> dict[str, Any]:
@@ -85,7 +88,7 @@ def detect(
     from spinemocap.config import FrameRange
     from spinemocap.io.detections import DetectionsMeta, build_detections, write_detections
     from spinemocap.io.outputs import check_distinct, check_output_dir, check_output_file
-    from spinemocap.io.session import FrameReadError, open_session
+    from spinemocap.io.session import FrameReadError, log_session, open_session
     from spinemocap.pipeline import learn_from_session
     from spinemocap.plugin.registry import Registry
     from spinemocap.stages.detect import detect_frame
@@ -107,6 +110,7 @@ def detect(
     notes: list[str] = []
     with open_session(session, cameras=camera_list, trim=trim, translation_unit=translation_unit) as sess:
         indices = list((FrameRange.parse(frames) if frames else FrameRange()).indices(sess.n_frames))
+        log_session(sess)
         if not indices:
             raise SessionError(f"no frames selected (the session has {sess.n_frames})", path=session)
         if learn_colour and weights is None and hasattr(tape_detector, "learn"):
@@ -122,11 +126,13 @@ def detect(
             for done, (index, images) in enumerate(sess.iter_frames(indices), start=1):
                 if isinstance(images, FrameReadError):
                     failed[str(index)] = str(images)
+                    log.info("frame %d unreadable: %s", index, images)
                     results.append(FrameDetections((Dots2D.empty(),) * n_cams, (None,) * n_cams))
                 else:
                     t0 = time.perf_counter()
                     found = detect_frame(images, tape_detector, dot_detector, keep_masks=masks or overlay is not None)
                     seconds += time.perf_counter() - t0
+                    log.debug("frame %d: holes per camera %s", index, [len(d) for d in found.dots])
                     if overlay is not None:
                         for name, image, mask, d in zip(sess.camera_names, images, found.masks, found.dots,
                                                         strict=True):

@@ -3,7 +3,7 @@
 The package logs under the ``spinemocap`` logger (``logging.getLogger(__name__)`` in each module)
 and never configures logging itself; only the CLI does, here. Levels on stderr: WARNING by
 default, INFO with ``-v``, DEBUG with ``-vv``. ``--log-file FILE`` gets everything from DEBUG up,
-with timestamps, whatever ``-v`` says. Python warnings are routed to the log too.
+with timestamps, whatever ``-v`` says. What the package logs: docs/cli.md#logging.
 """
 
 from __future__ import annotations

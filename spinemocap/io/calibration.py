@@ -82,6 +82,38 @@ def read_calibration(path: str | Path, *, readers: Sequence[CalibrationReaderPlu
     return rig
 
 
+MAX_STATED_ERROR_PX = 1.0
+"""A calibration whose ``[metadata] error`` (mean reprojection error, px) is above this gets a warning."""
+
+
+def calibration_warnings(path: str | Path) -> list[str]:
+    """What is worth a warning in a calibration file that reads well: a stated mean reprojection error
+    (``[metadata] error``, as Anipose and ``calibrate board`` write it) above ``MAX_STATED_ERROR_PX``."""
+    path = Path(path)
+    stated = _stated_error_px(path)
+    if stated is not None and stated > MAX_STATED_ERROR_PX:
+        return [f"calibration {path} states a mean reprojection error of {stated:.3g} px (more than "
+                f"{MAX_STATED_ERROR_PX:g} px): 3D positions will be off by as much; recalibrate (spinemocap "
+                "calibrate board) or refine it (spinemocap calibrate refine)"]
+    return []
+
+
+def _stated_error_px(path: Path) -> float | None:
+    """The ``[metadata] error`` of a TOML calibration (Anipose and ``calibrate board`` write it), if any."""
+    import tomllib
+
+    if path.suffix.lower() != ".toml":
+        return None
+    try:
+        metadata = tomllib.loads(path.read_text(encoding="utf-8")).get("metadata", {})
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return None
+    value = metadata.get("error") if isinstance(metadata, dict) else None
+    if isinstance(value, (int, float)) and not isinstance(value, bool) and value == value:
+        return float(value)
+    return None
+
+
 MIN_FOCAL_FRACTION = 0.01
 MAX_FOCAL_FRACTION = 1000.0
 """A focal length is plausible between 1 % and 1000× the image's larger side (fields of view from

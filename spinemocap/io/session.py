@@ -15,6 +15,7 @@ camera without media, frame counts that differ, image size ≠ calibration size)
 
 from __future__ import annotations
 
+import logging
 import re
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -27,7 +28,9 @@ from numpy.typing import NDArray
 from spinemocap.config import TrackConfig
 from spinemocap.errors import SessionError
 from spinemocap.geometry import Rig
-from spinemocap.io.calibration import calibration_rate_hz, read_calibration
+from spinemocap.io.calibration import calibration_rate_hz, calibration_warnings, read_calibration
+
+log = logging.getLogger(__name__)
 
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mkv", ".mov")
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
@@ -149,6 +152,10 @@ class Session:
         if not calib_path.is_file():
             raise SessionError("missing calibration.toml (the session's camera calibration)", path=self.path)
         rig = read_calibration(calib_path, translation_unit=translation_unit)  # type: ignore[arg-type]
+        self.calibration_path = calib_path
+        self.translation_unit = translation_unit
+        self.calibrated_names: tuple[str, ...] = rig.names
+        """Every camera of the calibration (``rig`` holds those selected with ``cameras``)."""
         if cameras:
             unknown = [c for c in cameras if c not in rig.names]
             if unknown:
@@ -159,6 +166,8 @@ class Session:
         self._calibration_rate_hz = calibration_rate_hz(calib_path)
         self._sources = [self._open_source(name) for name in rig.names]
         counts = [s.n_frames for s in self._sources]
+        self.frame_counts: dict[str, int] = dict(zip(rig.names, counts, strict=True))
+        """Frames per camera (they differ only with ``trim``: then ``n_frames`` is the smallest)."""
         if len(set(counts)) > 1:
             if not trim:
                 detail = ", ".join(f"{n}: {c}" for n, c in zip(rig.names, counts, strict=True))
@@ -203,6 +212,24 @@ class Session:
         kind = "images" if all(isinstance(s, _ImageFolder) for s in self._sources) else "videos"
         return SessionInfo(self.path, self.camera_names, self.n_frames, media, kind)
 
+    def uncalibrated_media(self) -> list[Path]:
+        """Camera folders and videos in the session whose name no camera of the calibration has (not used)."""
+        found: list[Path] = []
+        images = self.path / "images"
+        if images.is_dir():
+            found += [p for p in sorted(images.iterdir()) if p.is_dir() and p.name not in self.calibrated_names]
+        videos = self.path / "videos"
+        if videos.is_dir():
+            found += [p for p in sorted(videos.iterdir()) if p.is_file() and p.suffix.lower() in VIDEO_SUFFIXES
+                      and p.stem not in self.calibrated_names]
+        return found
+
+    @property
+    def video_rates_hz(self) -> dict[str, float]:
+        """The frame rate each video's header states (cameras with videos and a rate only)."""
+        return {name: s.fps for name, s in zip(self.rig.names, self._sources, strict=True)
+                if isinstance(s, _Video) and s.fps > 0}
+
     @property
     def fps(self) -> float | None:
         """Frame rate: the calibration's ``[metadata] fps``, else the videos' headers, else None."""
@@ -234,6 +261,35 @@ class Session:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def log_session(session: Session, *, fps_option: float | None = None) -> None:
+    """Log what a session holds, and warn about what of it is not used or disagrees.
+
+    Called once by the commands that run over a session (a run opens it many times, once per chunk).
+    """
+    info = session.info
+    log.debug("session %s: %s of cameras %s, %d frames; calibration %s (translations in %s)", info.path, info.kind,
+              ", ".join(info.camera_names), info.n_frames, session.calibration_path, session.translation_unit)
+    for message in calibration_warnings(session.calibration_path):
+        log.warning("%s", message)
+    for media in session.uncalibrated_media():
+        log.warning("session %s: %s has no camera in the calibration; it is not used", info.path,
+                    media.relative_to(info.path))
+    counts = session.frame_counts
+    if len(set(counts.values())) > 1:
+        log.info("cameras have different frame counts (%s); --trim: using the first %d",
+                 ", ".join(f"{k}: {v}" for k, v in counts.items()), info.n_frames)
+    rates = session.video_rates_hz
+    if fps_option is not None:
+        log.debug("frame rate %g Hz from --fps (session: %s)", fps_option,
+                  "none" if session.fps is None else f"{session.fps:g} Hz")
+    elif len({round(r, 3) for r in rates.values()}) > 1:
+        log.warning("the videos state different frame rates (%s); using %g Hz (give the right one with --fps)",
+                    ", ".join(f"{k}: {v:g} Hz" for k, v in rates.items()), session.fps)
+    elif rates and session.fps is not None and abs(next(iter(rates.values())) - session.fps) > 1e-3:
+        log.warning("the calibration states %g Hz but the videos %g Hz; using the calibration's (override with "
+                    "--fps)", session.fps, next(iter(rates.values())))
 
 
 def open_session(path: str | Path, **options: object) -> Session:

@@ -4,7 +4,7 @@ After MRF2 every dot is projected into every camera it faces; each camera's blob
 per dot (Hungarian, inside the gate: a fraction of the closest dot spacing, in pixels at the dot).
 ``n_cams`` is the number of cameras with a blob for the dot, the status is
 :attr:`~DotStatus.MEASURED` (≥ 2), :attr:`~DotStatus.INFERRED_ONE_VIEW` (1) or
-:attr:`~DotStatus.INFERRED_MODEL` (0), and ``residual_px`` the mean pixel distance to those blobs.
+:attr:`~DotStatus.INFERRED_MODEL` (0), and ``residual_px`` the mean pixel distance to those blobs (per camera in ``camera_residual_px``).
 """
 
 from __future__ import annotations
@@ -40,7 +40,8 @@ def label_fit(problem: FitProblem, projector: Projector, positions_mm: FloatArra
         residual = np.where(n_cams > 0, np.nansum(np.nan_to_num(dist), axis=0) / np.maximum(n_cams, 1), np.nan)
     status = np.where(n_cams >= 2, DotStatus.MEASURED,
                       np.where(n_cams == 1, DotStatus.INFERRED_ONE_VIEW, DotStatus.INFERRED_MODEL)).astype(np.int8)
-    return TapeFit(positions_mm / 1000.0, status, n_cams, residual, energies, FitFailure.NONE, template_source)
+    return TapeFit(positions_mm / 1000.0, status, n_cams, residual, energies, FitFailure.NONE, template_source,
+                   camera_residual_px=dist)
 
 
 def missing_fit(n_dots: int, failure: FitFailure, energies: dict[str, float] | None = None, *,
