@@ -217,6 +217,17 @@ def test_export_config_file_and_options_override_it(tmp_path: Path) -> None:
     assert isinstance(unknown, ConfigError) and "colour" in str(unknown)
 
 
+def test_export_subject_option_prefixes_the_c3d_labels(tmp_path: Path) -> None:
+    """``export --subject S`` on the command line (the writer itself: tests/test_export_c3d.py)."""
+    traj = make_track(tmp_path / "t.npz", n_frames=5)
+    result = runner.invoke(app, ["export", str(tmp_path / "t.npz"), "--subject", "P02", "--c3d",
+                                 str(tmp_path / "s.c3d"), "-q"])
+    assert result.exit_code == 0, result.output
+    params = ezc3d.c3d(str(tmp_path / "s.c3d"))["parameters"]
+    assert params["SUBJECTS"]["NAMES"]["value"] == ["P02"]
+    assert params["POINT"]["LABELS"]["value"] == [f"P02:{label}" for label in traj.labels]
+
+
 def test_verbose_log_file_completion_and_wide_help(tmp_path: Path) -> None:
     make_track(tmp_path / "t.npz", n_frames=4)
     log = tmp_path / "run.log"

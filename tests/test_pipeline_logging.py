@@ -78,3 +78,24 @@ def test_a_good_calibration_and_a_complete_session_give_no_warning(tmp_path: Pat
     assert run(["--log-file", str(log), "detect", str(session), "-o", str(tmp_path / "d2.npz"), "-q",
                 "--learn-colour", "0"]) == 0
     assert "DEBUG spinemocap.cli.detect_cmd: frame 0: holes per camera [0, 0, 0]" in log.read_text()
+
+
+def test_debug_on_stderr_with_vv_and_detect_json_as_documented(tmp_path: Path,
+                                                                capsys: pytest.CaptureFixture[str]) -> None:
+    """docs/cli.md: ``-vv`` puts debug messages on stderr; ``detect --json`` prints its one object."""
+    import json
+
+    from spinemocap import __version__
+
+    session = grey_session(tmp_path / "session")
+    assert run(["-vv", "detect", str(session), "-o", str(tmp_path / "d.npz"), "-q", "--learn-colour", "0",
+                "--json"]) == 0
+    captured = capsys.readouterr()
+    assert "DEBUG: frame 0: holes per camera [0, 0, 0]" in captured.err
+    summary = json.loads(captured.out)  # stdout: the object alone
+    assert summary["command"] == "detect" and summary["spinemocap_version"] == __version__
+    assert {"frames", "detected", "unreadable", "unreadable_frames", "cameras", "ms_per_image", "notes",
+            "output"} <= set(summary)
+    assert summary["frames"] == summary["detected"] == N_FRAMES and summary["unreadable"] == 0
+    assert summary["cameras"]["cam1"] == {"dots_mean": 0.0, "dots_min": 0, "dots_max": 0}
+    assert summary["output"] == str(tmp_path / "d.npz")
