@@ -69,8 +69,10 @@ class Mrf2Params:
 
     weights : :class:`Mrf2Weights`
     rounds : association/frame rounds (continuous; stops early when the association is stable;
-        rounds after the first run half the LM iterations). Default 1; 2 refreshes the frames from
-        the refined positions (better for whole hidden rows, ≈ 1.5× the time).
+        rounds after the first run half the LM iterations and re-measure the dots from the
+        refined positions). Default 2: where MRF1 leaves dots outside their blobs' gate — the ends
+        of a strongly bent tape (70° forward bend: 2.13 → 0.65 mm mean, max 8.8 → 3.9 mm; golf
+        swing 1.30 → 0.52 mm, conditions benchmark) — the second round associates them.
     lm_iterations : LM iterations per round. Default 4.
     particles : particles per node (particle BP). Default 12.
     schedule : particle BP schedule. Default 8 iterations, 3 slice steps, walk 1.0 → 0.05 mm.
@@ -78,7 +80,7 @@ class Mrf2Params:
     """
 
     weights: Mrf2Weights = field(default_factory=Mrf2Weights)
-    rounds: int = 1
+    rounds: int = 2
     lm_iterations: int = 4
     particles: int = 12
     schedule: PbpSchedule = field(default_factory=lambda: PbpSchedule(
@@ -147,11 +149,15 @@ def _views(problem: FitProblem, projector: Projector, positions: FloatArray,
 
 def measure(problem: FitProblem, projector: Projector, positions: FloatArray, w: Mrf2Weights) -> MeasuredDots:
     """The measured dots (:func:`~spinemocap.stages.fit.measured.measure_dots`) of the blobs
-    associated with ``positions (D, 3)`` mm (MRF1's result)."""
+    associated with ``positions (D, 3)`` mm (MRF1's result, or the previous round's).
+
+    The association gate is twice the blob term's: MRF1 can leave a strongly bent tape's ends
+    several millimetres off, and a wrong association this wide lets in (a neighbour's blob) fails
+    the residual test that makes a dot measured."""
     if w.measured_residual_ratio <= 0:
         return MeasuredDots.none(len(positions))
     _, visible, gate = _views(problem, projector, positions, w)
-    blobs = associate_blobs(problem, projector.project(positions), visible, gate)
+    blobs = associate_blobs(problem, projector.project(positions), visible, 2.0 * gate)
     return measure_dots(problem, projector, blobs, w)
 
 
@@ -328,7 +334,9 @@ def mrf2_continuous(problem: FitProblem, positions_mm: FloatArray, stretch: Floa
         new = result.x.reshape(-1, 3)
         moved = float(np.max(np.linalg.norm(new - x, axis=1)))
         x, energy, normals = new, result.energy, s.normals
-        if round_no + 1 < params.rounds:
+        if round_no + 1 < params.rounds:  # re-measure from the refined positions: dots that MRF1
+            # left outside their blobs' gate (a strongly bent tape's ends) are associated now
+            measured = measure(problem, projector, x, w)
             s = _setup(problem, projector, x, stretch, w, image, measured)
             previous = blobs
     # the energy of the final state under the last round's association and frames
