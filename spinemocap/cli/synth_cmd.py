@@ -46,6 +46,8 @@ def synth(
     background: Annotated[str, typer.Option(help="dark (studio), bright (wall) or cluttered (lab, another person).")
                           ] = "dark",
     lighting: Annotated[str, typer.Option(help="studio (3 lights), single or many.")] = "studio",
+    shadows: Annotated[bool, typer.Option("--shadows", help="The lights cast shadows (shadow maps: arms, balls).")
+                       ] = False,
     cameras: Annotated[int | None, typer.Option(help="Number of cameras, 2..12 (default the preset's 6).")] = None,
     arc_deg: Annotated[float | None, typer.Option(help="Arc of the cameras (default 180°, 36° per gap below 6).")
                        ] = None,
@@ -100,7 +102,7 @@ def synth(
                             overwrite=overwrite, progress=lambda done, total: update(done, 0, total),
                             jpeg_quality=jpeg_quality, video_bitrate_mbps=bitrate_mbps, tape_pattern=tape_pattern,
                             pattern_colour=pattern_colour, tape_finish_name=tape_finish, background=background,
-                            lighting=lighting, n_cams=cameras, arc_deg=arc_deg, rate_hz=fps,
+                            lighting=lighting, shadows=shadows, n_cams=cameras, arc_deg=arc_deg, rate_hz=fps,
                             noise_scale=noise_scale, rolling_shutter_ms=rolling_shutter_ms, desync_ms=desync_ms,
                             calibration_error_px=calibration_error_px, tape_stretch=tape_stretch,
                             skin_slide_mm=skin_slide_mm)

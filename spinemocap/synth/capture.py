@@ -192,6 +192,7 @@ def make_capture(
     tape_finish_name: str = "matte",
     background: str = "dark",
     lighting: str = "studio",
+    shadows: bool = False,
     n_cams: int | None = None,
     arc_deg: float | None = None,
     rate_hz: float | None = None,
@@ -256,6 +257,9 @@ def make_capture(
     tape_finish_name : {"matte", "glossy"}
     background : {"dark", "bright", "cluttered"} (see :mod:`spinemocap.synth.scenery`)
     lighting : {"studio", "single", "many"}
+    shadows : bool
+        Every light casts shadows (the arms on the back, balls on the skin): a shadow map per light
+        (see :meth:`spinemocap.synth.render.SceneRenderer._render_shadow_maps`).
     n_cams, arc_deg, rate_hz : override the preset's camera count (2..12), arc (default 180° for
         6+ cameras, 36° per gap below) and frame rate.
     video_bitrate_mbps : bit rate of ``mp4v`` video (default OpenCV's); ``jpeg_quality`` sets JPEG
@@ -395,7 +399,7 @@ def make_capture(
                        hole_radius_mm=tape.hole_radius_mm, skin_rgb=skin_rgb, tape_rgb=tape_rgb,
                        ball_rgb=skin_rgb, max_balls=balls.count, lighting=LIGHTING_PRESETS[lighting],
                        tape_pattern=pattern_id, pattern_rgb=pattern_rgb, tape_specular=finish.specular,
-                       tape_shininess=finish.shininess, scenery=scenery.mesh) as renderer, \
+                       tape_shininess=finish.shininess, scenery=scenery.mesh, shadows=shadows) as renderer, \
             ThreadPoolExecutor(max_workers=2) as pool:
         for f in range(n_frames):
             t0 = time.perf_counter()
@@ -499,7 +503,7 @@ def make_capture(
                  "exposure_ms": exposure_s * 1000.0, "noise": noise, "video": video,
                  "image_format": image_format, "tape_rgb": list(tape_rgb), "skin_rgb": list(skin_rgb),
                  "tape_pattern": tape_pattern, "pattern_rgb": list(pattern_rgb), "tape_finish": finish.name,
-                 "background": background, "lighting": lighting, "n_cams": n_cams_, "arc_deg": rp.arc_deg,
+                 "background": background, "lighting": lighting, "shadows": bool(shadows), "n_cams": n_cams_, "arc_deg": rp.arc_deg,
                  "noise_scale": noise_scale, "jpeg_quality": jpeg_quality, "video_codec": video_codec,
                  "video_bitrate_mbps": 0.0 if video_bitrate_mbps is None else video_bitrate_mbps,
                  "rolling_shutter_ms": rolling_shutter_ms, "desync_ms": desync_ms,

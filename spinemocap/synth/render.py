@@ -93,6 +93,25 @@ uniform vec3 light_col[MAX_LIGHTS];
 uniform int n_lights;
 uniform vec3 ambient;
 uniform vec3 eye;
+uniform int shadows;                    // 0: no shadow maps
+uniform sampler2DShadow shadow_atlas;   // one depth tile per light, side by side
+uniform mat4 shadow_mat[MAX_LIGHTS];    // world → (u, v, depth) in 0..1 of light i's tile
+uniform float shadow_bias[MAX_LIGHTS];  // depth units
+uniform float shadow_offset[MAX_LIGHTS];  // normal offset of the receiver (m)
+float light_visible(int i, vec3 world, vec3 n) {
+    if (shadows == 0) return 1.0;
+    vec4 q = shadow_mat[i] * vec4(world + shadow_offset[i] * n, 1.0);
+    if (q.x <= 0.0 || q.x >= 1.0 || q.y <= 0.0 || q.y >= 1.0) return 1.0;
+    vec2 texel = 1.0 / vec2(textureSize(shadow_atlas, 0));
+    float tiles = float(n_lights);
+    float ref = min(q.z, 1.0) - shadow_bias[i];
+    float sum = 0.0;
+    for (int dy = -1; dy <= 1; ++dy)
+        for (int dx = -1; dx <= 1; ++dx)
+            sum += texture(shadow_atlas, vec3((float(i) + q.x) / tiles + float(dx) * texel.x,
+                                              q.y + float(dy) * texel.y, ref));
+    return sum / 9.0;
+}
 vec3 shade_phong(vec3 albedo, vec3 normal, vec3 world, float specular, float shininess) {
     vec3 n = normalize(normal);
     vec3 view = normalize(eye - world);
@@ -101,7 +120,8 @@ vec3 shade_phong(vec3 albedo, vec3 normal, vec3 world, float specular, float shi
     for (int i = 0; i < n_lights; ++i) {
         float lambert = max(dot(n, light_dir[i]), 0.0);
         vec3 h = normalize(light_dir[i] + view);
-        c += light_col[i] * (albedo * lambert + specular * pow(max(dot(n, h), 0.0), shininess));
+        c += light_visible(i, world, n) * light_col[i]
+             * (albedo * lambert + specular * pow(max(dot(n, h), 0.0), shininess));
     }
     return c;
 }
@@ -220,6 +240,93 @@ void main() {
 """.replace("BALL_BASE", str(BALL_BASE))
 
 
+_SHADOW_VERTEX = """
+#version 330
+uniform mat4 light_clip;   // world → clip space of one light's orthographic tile
+in vec3 in_pos;
+void main() {
+    gl_Position = light_clip * vec4(in_pos, 1.0);
+}
+"""
+
+_SHADOW_BALL_VERTEX = """
+#version 330
+uniform mat4 light_clip;
+in vec3 in_pos;
+in vec4 in_ball;
+void main() {
+    gl_Position = light_clip * vec4(in_ball.xyz + in_ball.w * in_pos, 1.0);
+}
+"""
+
+_SHADOW_FRAGMENT = """
+#version 330
+void main() {}
+"""
+
+
+def light_basis(direction: FloatArray) -> FloatArray:
+    """Rows ``(r, u, l)``: a right-handed orthonormal basis whose third axis ``l`` points towards the
+    light (``r × u = l``); light-space coordinates of a world point ``p`` are ``basis @ p``."""
+    lvec = np.asarray(direction, dtype=float)
+    lvec = lvec / np.linalg.norm(lvec)
+    helper = np.array([0.0, 0.0, 1.0]) if abs(lvec[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    r = np.cross(helper, lvec)
+    r /= np.linalg.norm(r)
+    return np.stack([r, np.cross(lvec, r), lvec])
+
+
+@dataclass(frozen=True, slots=True)
+class ShadowTile:
+    """One directional light's orthographic shadow map: light-space box of the casters.
+
+    ``basis (3, 3)`` from :func:`light_basis`; ``lo``/``hi`` the box corners in light space (m),
+    the third coordinate growing towards the light. ``unit`` maps a world point to tile
+    coordinates ``(u, v, depth)`` in 0..1 (depth 0 nearest the light).
+    """
+
+    basis: FloatArray
+    lo: FloatArray
+    hi: FloatArray
+    size_px: int
+
+    @classmethod
+    def fit(cls, direction: FloatArray, casters_m: FloatArray, *, size_px: int, margin_m: float = 0.05,
+            reach_m: float = 3.0) -> ShadowTile:
+        """The box around ``casters_m (N, 3)`` seen from the light, ``margin_m`` wider on every side
+        and ``reach_m`` deeper towards the light (casters that far in front still cast)."""
+        basis = light_basis(direction)
+        q = np.asarray(casters_m, dtype=float) @ basis.T
+        lo, hi = q.min(axis=0) - margin_m, q.max(axis=0) + margin_m
+        hi[2] += reach_m
+        return cls(basis=basis, lo=lo, hi=hi, size_px=size_px)
+
+    @property
+    def texel_m(self) -> float:
+        return float(np.max(self.hi[:2] - self.lo[:2]) / self.size_px)
+
+    def unit_matrix(self) -> FloatArray:
+        """4×4: world → ``(u, v, depth, 1)``."""
+        span = self.hi - self.lo
+        m = np.zeros((4, 4))
+        m[0, :3], m[0, 3] = self.basis[0] / span[0], -self.lo[0] / span[0]
+        m[1, :3], m[1, 3] = self.basis[1] / span[1], -self.lo[1] / span[1]
+        m[2, :3], m[2, 3] = -self.basis[2] / span[2], self.hi[2] / span[2]
+        m[3, 3] = 1.0
+        return m
+
+    def clip_matrix(self) -> FloatArray:
+        """4×4: world → clip space of the tile (``2·unit − 1``)."""
+        to_clip = np.diag([2.0, 2.0, 2.0, 1.0])
+        to_clip[:3, 3] = -1.0
+        return to_clip @ self.unit_matrix()
+
+    def unit(self, points_m: FloatArray) -> FloatArray:
+        p = np.asarray(points_m, dtype=float)
+        m = self.unit_matrix()
+        return p @ m[:3, :3].T + m[:3, 3]
+
+
 def create_context() -> Any:
     """A standalone EGL moderngl context, or :class:`RenderError` naming the packages to install."""
     try:
@@ -323,9 +430,13 @@ class SceneRenderer:
                  coarse_ball_radius_m: float = 0.006, tape_pattern: int = 0,
                  pattern_rgb: tuple[float, float, float] = (1.0, 1.0, 1.0), tape_specular: float = 0.03,
                  tape_shininess: float = 40.0, scenery: tuple[FloatArray, FloatArray, FloatArray,
-                                                              NDArray[np.int32]] | None = None) -> None:
+                                                              NDArray[np.int32]] | None = None,
+                 shadows: bool = False, shadow_map_px: int = 2048) -> None:
         """``scenery``: a static mesh ``(vertices (V, 3), normals (V, 3), colours (V, 3), faces (F, 3))``
-        drawn with id ``ID_SCENERY`` (background objects, another person)."""
+        drawn with id ``ID_SCENERY`` (background objects, another person).
+
+        ``shadows``: every light casts shadows through an orthographic shadow map of
+        ``shadow_map_px``² texels fitted around the body (see :meth:`_render_shadow_maps`)."""
         if len(hole_uv_mm) > MAX_HOLES:
             raise RenderError(f"the renderer draws at most {MAX_HOLES} holes, the layout has {len(hole_uv_mm)}")
         self.ctx = create_context()
@@ -338,6 +449,7 @@ class SceneRenderer:
         self.prop_prog = ctx.program(vertex_shader=_PROP_VERTEX, fragment_shader=_PROP_FRAGMENT)
         self._programs = (self.skin_prog, self.tape_prog, self.ball_prog, self.prop_prog)
         light = lighting or Lighting()
+        self.lighting = light
         n_lights = len(light.directions)
         if not 1 <= n_lights <= MAX_LIGHTS or len(light.colours) != n_lights:
             raise RenderError(f"lighting needs 1..{MAX_LIGHTS} lights with one colour each, got "
@@ -368,12 +480,32 @@ class SceneRenderer:
         self.hole_tex = ctx.texture((holes.shape[1], 1), 2, holes.tobytes(), dtype="f4")
         self.hole_tex.filter = (ctx.NEAREST, ctx.NEAREST)
         self.tape_prog["holes"].value = 0
+        # shadow maps: one depth tile per light in one atlas (a 1-texel dummy without shadows)
+        self.shadows = bool(shadows)
+        self.shadow_map_px = int(shadow_map_px) if shadows else 1
+        if shadows and not 64 <= shadow_map_px <= 4096:
+            raise RenderError(f"shadow maps must have 64..4096 texels a side, got {shadow_map_px}")
+        self.shadow_atlas = ctx.depth_texture((self.shadow_map_px * n_lights, self.shadow_map_px))
+        self.shadow_atlas.compare_func = "<="
+        self.shadow_atlas.filter = (ctx.LINEAR, ctx.LINEAR)
+        self.shadow_atlas.repeat_x = self.shadow_atlas.repeat_y = False
+        self.shadow_fbo = ctx.framebuffer(depth_attachment=self.shadow_atlas)
+        self.shadow_tiles: tuple[ShadowTile, ...] = ()
+        self._shadow_dirty = True
+        self._body_vertices: FloatArray | None = None
+        for prog in self._programs:
+            prog["shadows"].value = int(self.shadows)
+            prog["shadow_atlas"].value = 1
+        self.shadow_prog = ctx.program(vertex_shader=_SHADOW_VERTEX, fragment_shader=_SHADOW_FRAGMENT)
+        self.shadow_ball_prog = ctx.program(vertex_shader=_SHADOW_BALL_VERTEX, fragment_shader=_SHADOW_FRAGMENT)
 
         self.n_body, self.n_tape = n_body_vertices, n_tape_vertices
         self.body_vbo = ctx.buffer(reserve=n_body_vertices * 6 * 4, dynamic=True)
         self.body_ibo = ctx.buffer(np.ascontiguousarray(body_faces, "i4").tobytes())
         self.body_vao = ctx.vertex_array(self.skin_prog, [(self.body_vbo, "3f 3f", "in_pos", "in_normal")],
                                          self.body_ibo)
+        self.body_shadow_vao = ctx.vertex_array(self.shadow_prog, [(self.body_vbo, "3f 12x", "in_pos")],
+                                                self.body_ibo)
         self.tape_vbo = ctx.buffer(reserve=n_tape_vertices * 6 * 4, dynamic=True)
         self.tape_uv = ctx.buffer(np.ascontiguousarray(tape_uv_mm, "f4").tobytes())
         self.tape_ibo = ctx.buffer(np.ascontiguousarray(tape_faces, "i4").tobytes())
@@ -384,6 +516,7 @@ class SceneRenderer:
         self.coarse_ball_radius_m = coarse_ball_radius_m
         self.max_balls = max_balls
         self._ball_parts: list[tuple[Any, Any, int]] = []  # (vao, instance buffer, count)
+        self._ball_shadow_vaos: list[Any] = []
         if max_balls:
             for subdivisions in (1, 3):
                 sphere_v, sphere_f = icosphere(subdivisions)
@@ -394,6 +527,8 @@ class SceneRenderer:
                 buf = ctx.buffer(reserve=max_balls * 16, dynamic=True)
                 vao = ctx.vertex_array(self.ball_prog, [(vbo, "3f", "in_pos"), (buf, "4f/i", "in_ball")], ibo)
                 self._ball_parts.append((vao, buf, 0))
+                self._ball_shadow_vaos.append(ctx.vertex_array(
+                    self.shadow_ball_prog, [(vbo, "3f", "in_pos"), (buf, "4f/i", "in_ball")], ibo))
         self._ball_order = np.zeros(0, dtype=np.int64)
         self.prop_vao: Any = None
         if scenery is not None and len(scenery[3]):
@@ -406,6 +541,8 @@ class SceneRenderer:
     # --- scene updates ------------------------------------------------------------------
     def set_body(self, vertices_m: FloatArray, normals: FloatArray) -> None:
         self.body_vbo.write(np.hstack([vertices_m, normals]).astype("f4").tobytes())
+        self._body_vertices = np.asarray(vertices_m, dtype=float)
+        self._shadow_dirty = True
 
     def set_tape(self, vertices_m: FloatArray, normals: FloatArray) -> None:
         self.tape_vbo.write(np.hstack([vertices_m, normals]).astype("f4").tobytes())
@@ -415,6 +552,7 @@ class SceneRenderer:
         n = len(centres_m)
         if n > self.max_balls:
             raise ValueError(f"{n} balls > max_balls {self.max_balls}")
+        self._shadow_dirty = True
         if n == 0:
             self._ball_parts = [(vao, buf, 0) for vao, buf, _ in self._ball_parts]
             return
@@ -441,9 +579,57 @@ class SceneRenderer:
                                 ctx.framebuffer(color_attachments=[colour]))
         return self._fbos[size]
 
+    def _render_shadow_maps(self) -> None:
+        """One depth pass per light into its tile of the atlas.
+
+        Each light looks along ``−direction`` with an orthographic box fitted around the body's
+        vertices (5 cm margin, 3 m deeper towards the light): the casters are the body and the
+        balls inside that box (the tape lies on the skin; the scenery neither casts nor, outside
+        the box, receives). Only faces turned away from the light are drawn (closed meshes'
+        far sides), so lit surfaces do not shadow themselves; receivers are compared with a bias
+        of 1 mm plus an offset of 1.5 texels along their normal, and 3×3 bilinear comparisons
+        (percentage-closer filtering) soften the edge over about 3 texels.
+        """
+        ctx = self.ctx
+        if self._body_vertices is None:
+            raise RenderError("set_body before rendering with shadows")
+        light = self.lighting
+        size = self.shadow_map_px
+        self.shadow_tiles = tuple(ShadowTile.fit(np.asarray(d, float), self._body_vertices, size_px=size)
+                                  for d in light.directions)
+        self.shadow_fbo.use()
+        self.shadow_fbo.clear(depth=1.0)
+        ctx.enable(ctx.DEPTH_TEST | ctx.CULL_FACE)
+        ctx.front_face = "ccw"  # light space is right-handed with y up: outward faces are CCW
+        ctx.cull_face = "front"
+        mats = np.zeros((MAX_LIGHTS, 4, 4))
+        bias = np.zeros(MAX_LIGHTS)
+        offset = np.zeros(MAX_LIGHTS)
+        for i, tile in enumerate(self.shadow_tiles):
+            ctx.viewport = (i * size, 0, size, size)
+            clip = np.ascontiguousarray(tile.clip_matrix().T, "f4").tobytes()  # column-major
+            self.shadow_prog["light_clip"].write(clip)
+            self.body_shadow_vao.render()
+            if self._ball_shadow_vaos:
+                self.shadow_ball_prog["light_clip"].write(clip)
+                for vao, (_, _, count) in zip(self._ball_shadow_vaos, self._ball_parts, strict=True):
+                    if count:
+                        vao.render(instances=count)
+            mats[i] = tile.unit_matrix()
+            bias[i] = 0.001 / float(tile.hi[2] - tile.lo[2])
+            offset[i] = 1.5 * tile.texel_m
+        ctx.cull_face = "back"
+        for prog in self._programs:
+            prog["shadow_mat"].write(np.ascontiguousarray(mats.transpose(0, 2, 1), "f4").tobytes())
+            prog["shadow_bias"].write(bias.astype("f4").tobytes())
+            prog["shadow_offset"].write(offset.astype("f4").tobytes())
+        self._shadow_dirty = False
+
     def render(self, camera: RenderCamera, background_rgb: tuple[float, float, float]) -> RenderOutput:
         """Render the current scene into ``camera``'s canvas."""
         ctx = self.ctx
+        if self.shadows and self._shadow_dirty:
+            self._render_shadow_maps()
         w, h = camera.size_px
         fbo, colour_only = self._fbo((w, h))
         fbo.use()
@@ -463,6 +649,7 @@ class SceneRenderer:
             prog["size"].value = (float(w), float(h))
             prog["eye"].value = tuple(float(x) for x in camera.centre_m)
         self.hole_tex.use(0)
+        self.shadow_atlas.use(1)
         self.body_vao.render()
         self.tape_vao.render()
         if self.prop_vao is not None:
