@@ -103,7 +103,8 @@ class BodyShape:
 
     def profile(self, s: FloatArray, a: FloatArray, *, stretch: float = 1.0, flexion_rad: float = 0.0,
                 lateral_rad: float = 0.0, arm_raise_rad: float = 0.0,
-                furrow_amp_m: FloatArray | None = None) -> FloatArray:
+                furrow_amp_m: FloatArray | None = None,
+                arms: tuple[tuple[float, float], tuple[float, float]] | None = None) -> FloatArray:
         """Cross-section points in the local frame (..., 2): lateral ``x`` and ``y`` (−posterior)."""
         s, a = np.broadcast_arrays(np.asarray(s, dtype=float), np.asarray(a, dtype=float))
         width = self.half_width(s) * stretch
@@ -123,7 +124,7 @@ class BodyShape:
         norm = np.hypot(tx, ty)
         amp = self.furrow_amplitude(s) if furrow_amp_m is None else furrow_amp_m
         h = relief_m(self.relief, amp, s, x, length_m=self.length_m, flexion_rad=flexion_rad,
-                     lateral_rad=lateral_rad, arm_raise_rad=arm_raise_rad)
+                     lateral_rad=lateral_rad, arm_raise_rad=arm_raise_rad, arms=arms)
         h = h * np.clip(ca / 0.35, 0.0, 1.0)
         return np.stack([x + h * ty / norm, y - h * tx / norm], axis=-1)
 
@@ -151,7 +152,14 @@ class SpinePose:
     ``flexion_rad`` (forward +), ``lateral_rad`` (to +X), ``twist_rad`` (about +Z) are spread
     along the axis by fixed weights (flexion mostly lumbar and thoracic, twist growing upwards).
     ``stretch_across`` scales the cross-section width (skin stretch across the back).
-    ``arm_raise_rad`` (0 = arms hanging) moves the scapulae of a back with relief up and out.
+
+    The arms, relative to the thorax, per side ``(left, right)`` (the subject's left is −X):
+    ``arm_elevation_rad`` of the upper arm from hanging (negative: behind the body), in the plane
+    ``arm_plane_rad`` (0 = to the side (abduction), π/2 = forwards (flexion), π = across the
+    chest); ``elbow_flexion_rad`` beyond the body's rest bend; ``arm_raise_rad`` adds the same
+    elevation to both arms. Bodies with arms (anny) pose them, the shoulder girdle following
+    (:mod:`spinemocap.synth.anny_body`); on a procedural back with relief the scapulae move with
+    them (:func:`spinemocap.synth.relief.relief_m`).
     """
 
     pelvis_m: tuple[float, float, float]
@@ -161,6 +169,13 @@ class SpinePose:
     twist_rad: float
     stretch_across: float = 1.0
     arm_raise_rad: float = 0.0
+    arm_elevation_rad: tuple[float, float] = (0.0, 0.0)
+    arm_plane_rad: tuple[float, float] = (0.0, 0.0)
+    elbow_flexion_rad: tuple[float, float] = (0.0, 0.0)
+
+    def arm(self, side: int) -> tuple[float, float]:
+        """``(elevation, plane)`` of arm ``side`` (0 left, 1 right), ``arm_raise_rad`` included."""
+        return self.arm_raise_rad + self.arm_elevation_rad[side], self.arm_plane_rad[side]
 
 
 def _rot_x(a: FloatArray) -> FloatArray:
@@ -250,7 +265,7 @@ class BackSurface:
         p = self.pose
         # posterior direction is local −y (the back faces −Y at rest)
         xy = self.shape.profile(s, a, stretch=p.stretch_across, flexion_rad=p.flexion_rad,
-                                lateral_rad=p.lateral_rad, arm_raise_rad=p.arm_raise_rad)
+                                lateral_rad=p.lateral_rad, arms=(p.arm(0), p.arm(1)))
         local = np.concatenate([xy, np.zeros((*s.shape, 1))], axis=-1)
         return axis + np.einsum("...ij,...j->...i", frames, local)
 

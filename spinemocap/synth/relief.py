@@ -10,7 +10,9 @@ subject's right) and ``z = s·L`` the height along the axis. Its terms:
 * **paraspinal** bulges ``P(s)·exp(−(|x| − 35 mm)²/2σ_p²)`` (``σ_p`` = 17 mm), strongest in the
   lumbar region;
 * **scapulae**: a raised plate either side at ``|x| ≈ 95 mm`` in the upper thorax whose centre
-  moves up and out with ``SpinePose.arm_raise_rad``;
+  moves up and out with its arm's elevation ``e`` (by 30 mm and 20 mm × ``sin e``, ``e`` in
+  0..90°: upward rotation) and out or in with the arm's forward component ``sin e · sin plane``
+  (by ±20 mm: protraction when the arm reaches forwards, retraction when it swings back);
 * **iliac crests**: a ridge above the pelvis rising laterally from ``|x|`` = 50 to 130 mm;
 * **skin folds** on the concave flank in lateral bending (period 28 mm, up to 2.5 mm deep).
 
@@ -73,12 +75,15 @@ def _gauss(x: FloatArray, sigma: float) -> FloatArray:
 
 def relief_m(relief: BackRelief, furrow_amp_m: FloatArray, s: FloatArray, x_m: FloatArray, *,
              length_m: float, flexion_rad: float = 0.0, lateral_rad: float = 0.0,
-             arm_raise_rad: float = 0.0) -> FloatArray:
+             arm_raise_rad: float = 0.0,
+             arms: tuple[tuple[float, float], tuple[float, float]] | None = None) -> FloatArray:
     """Outward displacement (m) at levels ``s`` and lateral offsets ``x_m`` (broadcast shapes).
 
     ``furrow_amp_m`` is the calibrated furrow amplitude at the same levels (see
     :func:`calibrate_furrow`); the pose terms scale the furrow (extension deepens it by up to
-    50 %, flexion flattens it by up to 40 %), move the scapulae and raise the folds.
+    50 %, flexion flattens it by up to 40 %), move the scapulae and raise the folds. ``arms``:
+    ``((elevation, plane) left, (elevation, plane) right)`` (see :class:`~spinemocap.synth.body.SpinePose`);
+    without it both arms are raised by ``arm_raise_rad`` to the side.
     """
     s, x = np.broadcast_arrays(np.asarray(s, dtype=float), np.asarray(x_m, dtype=float))
     ax = np.abs(x)
@@ -89,9 +94,14 @@ def relief_m(relief: BackRelief, furrow_amp_m: FloatArray, s: FloatArray, x_m: F
     para = relief.paraspinal_mm * 1e-3 * (0.6 + 0.4 * _gauss(s - 0.3, 0.25)) * np.clip(s / 0.08, 0, 1) \
         * np.clip((1.0 - s) / 0.12, 0, 1)
     h = h + para * _gauss(ax - _PARASPINAL_X_M, _SIGMA_PARASPINAL_M)
-    # scapulae: centre (x, z) moves up and out when the arms rise
-    rise = np.sin(np.clip(arm_raise_rad, 0.0, np.pi / 2))
-    xs, zs = 0.095 + 0.03 * rise, 0.80 * length_m + 0.02 * rise
+    # scapulae: centre (x, z) moves up and out when the arm rises, out when it reaches forwards
+    if arms is None:
+        arms = ((arm_raise_rad, 0.0), (arm_raise_rad, 0.0))
+    left = x < 0  # the subject's left is −X
+    (e_l, p_l), (e_r, p_r) = arms
+    rise = np.where(left, np.sin(np.clip(e_l, 0.0, np.pi / 2)), np.sin(np.clip(e_r, 0.0, np.pi / 2)))
+    reach = np.where(left, np.sin(e_l) * np.sin(p_l), np.sin(e_r) * np.sin(p_r))
+    xs, zs = 0.095 + 0.03 * rise + 0.02 * reach, 0.80 * length_m + 0.02 * rise
     plate = _gauss(ax - xs, 0.032) * _gauss(z - zs, 0.045)
     border = _gauss(ax - (xs - 0.03), 0.006) * _gauss(z - zs, 0.05)  # medial border
     h = h + relief.scapula_mm * 1e-3 * (plate + 0.3 * border)
