@@ -35,6 +35,32 @@ def test_video_session_matches_png_frames(tmp_path: Path) -> None:
 
 
 @render
+def test_mp4_bit_rate_changes_the_file_and_its_fidelity(tmp_path: Path) -> None:
+    """A lower ``video_bitrate_mbps`` writes smaller files that are further from the PNG render of
+    the same frames (luma PSNR), and the recorded achieved rate is the files' size over time."""
+    kw = dict(n_frames=12, seed=4, n_cams=2)
+    png = make_capture(tmp_path / "png", **kw)
+    results = {}
+    for mbps in (0.3, 3.0):
+        info = make_capture(tmp_path / f"mp4-{mbps}", video=True, video_codec="mp4v", video_bitrate_mbps=mbps, **kw)
+        path = info.session_dir / "videos" / "cam2.mp4"
+        achieved = load_ground_truth(info.session_dir).meta.capture["video_bitrate_achieved_mbps"]
+        assert isinstance(achieved, list)
+        assert achieved[1] == pytest.approx(8e-6 * path.stat().st_size * info.rate_hz / 12)
+        psnr = []
+        with open_session(png.session_dir) as a, open_session(info.session_dir) as b:
+            for f in range(12):
+                ref, got = (cv2.cvtColor(im[1], cv2.COLOR_RGB2YUV)[..., 0].astype(float)
+                            for im in (a.read_frame(f), b.read_frame(f)))
+                psnr.append(10 * np.log10(255**2 / np.mean((ref - got) ** 2)))
+        results[mbps] = (path.stat().st_size, float(np.mean(psnr)))
+    (low_size, low_psnr), (high_size, high_psnr) = results[0.3], results[3.0]
+    print("mp4v (bytes, luma PSNR dB) by requested Mbit/s:", results)
+    assert high_size > 2.0 * low_size, results
+    assert high_psnr > low_psnr + 1.5 and low_psnr > 28.0, results
+
+
+@render
 def test_jpeg_images_and_no_noise(tmp_path: Path) -> None:
     info = make_capture(tmp_path / "jpg", n_frames=1, seed=2, image_format="jpg", noise=False)
     files = sorted((info.session_dir / "images" / "cam3").iterdir())

@@ -262,8 +262,11 @@ def make_capture(
         (see :meth:`spinemocap.synth.render.SceneRenderer._render_shadow_maps`).
     n_cams, arc_deg, rate_hz : override the preset's camera count (2..12), arc (default 180° for
         6+ cameras, 36° per gap below) and frame rate.
-    video_bitrate_mbps : bit rate of ``mp4v`` video (default OpenCV's); ``jpeg_quality`` sets JPEG
-        files and MJPG video quality.
+    video_bitrate_mbps : target bit rate of ``mp4v`` video per camera (default OpenCV's, which the
+        encoder's finest quantiser caps: ≈ 5.7 Mbit/s on ``small`` at 100 fps with noise); MPEG-4's
+        coarsest quantiser keeps small images above ≈ 1 Mbit/s. The rate of the written files is
+        recorded as ``capture.video_bitrate_achieved_mbps``. ``jpeg_quality`` sets JPEG files and
+        MJPG video quality.
     rolling_shutter_ms : readout time top row → bottom row (0: global shutter).
     desync_ms : sub-frame offsets between cameras, ``U(0, desync)`` (camera 1 at 0).
     calibration_error_px : RMS pixel error of the written calibration against the true one, which
@@ -363,7 +366,7 @@ def make_capture(
         if video_codec == "MJPG":  # OpenCV's own MJPEG writer honours the quality
             backend, params = cv2.CAP_OPENCV_MJPEG, [cv2.VIDEOWRITER_PROP_QUALITY, jpeg_quality]
         elif video_bitrate_mbps is not None:
-            params = [cv2.VIDEOWRITER_PROP_BITRATE, round(video_bitrate_mbps * 1000)]
+            params = [cv2.VIDEOWRITER_PROP_BITRATE, round(video_bitrate_mbps * 1e6)]  # bit/s (FFmpeg bit_rate)
         for cam in rig:
             writer = cv2.VideoWriter(str(out / "videos" / f"{cam.name}{suffix}"), backend,
                                      cv2.VideoWriter.fourcc(*video_codec), rp.rate_hz, cam.size_px, params)
@@ -470,6 +473,8 @@ def make_capture(
             progress(n_frames, n_frames)
     for writer in writers:
         writer.release()
+    achieved_mbps = [8e-6 * (out / "videos" / f"{cam.name}{suffix}").stat().st_size * rp.rate_hz / n_frames
+                     for cam in rig] if video else []
 
     in_image = np.stack([cam.in_image(projected[:, :, c]) for c, cam in enumerate(rig)], axis=2)
     view = centres_m[None, None] - dots[:, :, None]  # (T, D, C, 3)
@@ -506,6 +511,7 @@ def make_capture(
                  "background": background, "lighting": lighting, "shadows": bool(shadows), "n_cams": n_cams_, "arc_deg": rp.arc_deg,
                  "noise_scale": noise_scale, "jpeg_quality": jpeg_quality, "video_codec": video_codec,
                  "video_bitrate_mbps": 0.0 if video_bitrate_mbps is None else video_bitrate_mbps,
+                 "video_bitrate_achieved_mbps": achieved_mbps,
                  "rolling_shutter_ms": rolling_shutter_ms, "desync_ms": desync_ms,
                  "calibration_error_px": calibration_error_px,
                  "calibration_error_achieved_px": [float(v) for v in achieved_px],
