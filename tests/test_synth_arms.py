@@ -32,9 +32,16 @@ def _arms(motion: str, seconds: float = 3.0, seed: int = 0) -> tuple[np.ndarray,
     return np.rad2deg(e), np.rad2deg(plane), np.rad2deg(elbow)
 
 
-@pytest.mark.parametrize(("motion", "min_range_deg"), [
-    ("hip-circles", 4.0), ("forward-bend", 40.0), ("extension", 15.0), ("lateral-bend", 20.0),
-    ("serve", 100.0), ("golf-swing", 50.0), ("walking", 25.0), ("jogging", 50.0)])
+#: the least range of each arm's elevation over 3 s (degrees)
+ARM_RANGE_DEG = {"hip-circles": 4.0, "forward-bend": 40.0, "extension": 15.0, "lateral-bend": 20.0,
+                 "serve": 100.0, "golf-swing": 50.0, "walking": 25.0, "jogging": 50.0}
+
+
+def test_every_motion_but_static_is_checked() -> None:
+    assert set(ARM_RANGE_DEG) | {"static"} == set(MOTIONS)
+
+
+@pytest.mark.parametrize(("motion", "min_range_deg"), sorted(ARM_RANGE_DEG.items()))
 def test_every_motion_moves_the_arms(motion: str, min_range_deg: float) -> None:
     e, _, _ = _arms(motion)
     assert np.ptp(e, axis=0).min() >= min_range_deg, np.ptp(e, axis=0)

@@ -183,3 +183,13 @@ def test_conditions_benchmark_prints_the_columns(tmp_path: Path) -> None:
         assert column in result.output
     text = (tmp_path / "b.md").read_text()
     assert "## Conditions" in text and "| reference |" in text and "| cameras-3 |" in text
+
+
+def test_every_condition_row_is_documented() -> None:
+    from spinemocap.evaluation.conditions import CONDITIONS, describe_conditions
+
+    docs = (Path(__file__).resolve().parents[1] / "docs" / "benchmarks.md").read_text(encoding="utf-8")
+    assert describe_conditions() in docs, "regenerate the rows table of docs/benchmarks.md#conditions"
+    assert all(c.settings() for c in CONDITIONS)  # every change names a known setting
+    names = [c.name for c in CONDITIONS]
+    assert len(names) == len(set(names))

@@ -13,8 +13,12 @@ any other), **false points per frame** — estimates that are not their dot: far
 ``gate_mm`` (5 mm) from it or nearer another dot (a wrong label) — failed frames (the fit
 failed), and the mean error split by how many cameras saw the dot.
 
-The ``body`` key names the body model; only ``procedural`` (the generalised-cylinder torso) is
-rendered by this build, and the reference will switch to a realistic body when one is available.
+The reference body is the smooth procedural torso (no furrow, no arms): ``reference-relief``
+gives it a 9 mm furrow with paraspinal muscles, scapulae, iliac crests and skin folds, and the
+``body`` rows film the ``anny`` body model (its own furrow, arms beside the torso that move with
+the motion and hide dots from the side cameras; they need ``pip install 'spinemocap[body]'`` and
+are reported unavailable without it). :func:`describe_conditions` lists every row with what it
+changes (docs/benchmarks.md#conditions).
 """
 
 from __future__ import annotations
@@ -44,18 +48,20 @@ REFERENCE: dict[str, Any] = {
     "jpeg_quality": 92, "video": False, "calibration_error_px": 0.3, "tape_stretch": 0.05, "skin_slide_mm": 3.0,
     "occluders": "none", "n_cams": None, "rate_hz": None, "rolling_shutter_ms": 0.0, "desync_ms": 0.0,
     "start_s": 0.0, "video_codec": "mp4v", "video_bitrate_mbps": None, "furrow_mm": None, "rows": None,
-    "tape_start_m": None,
+    "tape_start_m": None, "shadows": False, "body_build": "average",
 }
 
 
 @dataclass(frozen=True, slots=True)
 class Condition:
-    """A named change of the reference (``changes``) in group ``factor``; ``quick``: in the quick matrix."""
+    """A named change of the reference (``changes``) in group ``factor``; ``quick``: in the quick
+    matrix; ``note``: what the row is for, where its name does not say it."""
 
     name: str
     factor: str
     changes: dict[str, Any] = field(default_factory=dict)
     quick: bool = False
+    note: str = ""
 
     def settings(self) -> dict[str, Any]:
         unknown = set(self.changes) - set(REFERENCE)
@@ -67,7 +73,9 @@ class Condition:
 _BEND = {"start_s": 1.5}  # the deepest part of the bends
 CONDITIONS: tuple[Condition, ...] = (
     Condition("reference", "reference", quick=True),
-    Condition("reference-relief", "reference", {"furrow_mm": 9.0}, quick=True),
+    Condition("reference-relief", "reference", {"furrow_mm": 9.0}, quick=True,
+              note="the procedural torso with a real back's relief: a 9 mm spinal furrow (straight-edge depth), "
+                   "paraspinal bulges, scapulae, iliac crests, skin folds"),
     Condition("skin-fitzpatrick-1", "skin", {"skin_tone": "fitzpatrick-1"}),
     Condition("skin-fitzpatrick-6", "skin", {"skin_tone": "fitzpatrick-6"}, quick=True),
     Condition("tape-black", "tape", {"tape_colour": "black"}, quick=True),
@@ -76,42 +84,76 @@ CONDITIONS: tuple[Condition, ...] = (
     Condition("tape-pink", "tape", {"tape_colour": "pink"}),
     Condition("tape-red", "tape", {"tape_colour": "red"}),
     Condition("tape-green", "tape", {"tape_colour": "green"}),
-    Condition("tape-stripes", "tape", {"tape_pattern": "stripes"}, quick=True),
+    Condition("tape-stripes", "tape", {"tape_pattern": "stripes"}, quick=True,
+              note="printed tape: white diagonal stripes on blue"),
     Condition("tape-glossy", "tape", {"tape_finish_name": "glossy"}),
     Condition("background-bright", "background", {"background": "bright"}, quick=True),
     Condition("background-cluttered", "background", {"background": "cluttered"}, quick=True),
     Condition("light-single", "lighting", {"lighting": "single"}, quick=True),
     Condition("light-many", "lighting", {"lighting": "many"}),
-    Condition("exposure-8ms", "camera", {"exposure_ms": 8.0}),
-    Condition("rolling-shutter-10ms", "camera", {"rolling_shutter_ms": 10.0}, quick=True),
-    Condition("desync-5ms", "camera", {"desync_ms": 5.0}, quick=True),
+    Condition("light-single-shadows", "lighting", {"lighting": "single", "shadows": True},
+              note="one light that casts shadows (shadow maps; on the armless torso only its own relief)"),
+    Condition("exposure-8ms", "camera", {"exposure_ms": 8.0}, note="motion blur integrated over 8 ms"),
+    Condition("rolling-shutter-10ms", "camera", {"rolling_shutter_ms": 10.0}, quick=True,
+              note="top-to-bottom readout over 10 ms"),
+    Condition("desync-5ms", "camera", {"desync_ms": 5.0}, quick=True,
+              note="each camera up to 5 ms off camera 1 (uniform)"),
     Condition("noise-x4", "camera", {"noise_scale": 4.0}),
     Condition("jpeg-q50", "camera", {"jpeg_quality": 50}, quick=True),
-    Condition("mp4-1.5mbps", "camera", {"video": True, "video_codec": "mp4v", "video_bitrate_mbps": 1.5}),
-    Condition("calibration-1px", "camera", {"calibration_error_px": 1.0}, quick=True),
+    Condition("mp4-1.5mbps", "camera", {"video": True, "video_codec": "mp4v", "video_bitrate_mbps": 1.5},
+              note="MPEG-4 part 2 video, 1.5 Mbit/s requested per camera (≈ 2.7 achieved on small)"),
+    Condition("calibration-1px", "camera", {"calibration_error_px": 1.0}, quick=True,
+              note="calibration.toml 1 px RMS off the true one (the reference: 0.3 px)"),
     Condition("cameras-3", "camera", {"n_cams": 3}, quick=True),
     Condition("cameras-2", "camera", {"n_cams": 2}, quick=True),
     Condition("cameras-12", "camera", {"n_cams": 12}),
-    Condition("hd720", "camera", {"preset": "hd720"}),
-    Condition("forward-bend-70", "motion", {"motion": "forward-bend", **_BEND}, quick=True),
-    Condition("extension", "motion", {"motion": "extension", **_BEND}),
+    Condition("hd720", "camera", {"preset": "hd720"}, note="1280×720 cameras"),
+    Condition("forward-bend-70", "motion", {"motion": "forward-bend", **_BEND}, quick=True,
+              note="from 1.5 s: around the deepest point of a 70° trunk flexion"),
+    Condition("extension", "motion", {"motion": "extension", **_BEND}, note="from 1.5 s: the deepest extension"),
     Condition("lateral-bend", "motion", {"motion": "lateral-bend"}),
     Condition("serve", "motion", {"motion": "serve"}),
     Condition("golf-swing-200fps", "motion", {"motion": "golf-swing", "rate_hz": 200.0, "start_s": 0.9},
-              quick=True),
+              quick=True, note="at 200 fps from 0.9 s: the downswing (~10 rad/s)"),
     Condition("walking", "motion", {"motion": "walking"}),
     Condition("jogging", "motion", {"motion": "jogging"}, quick=True),
-    Condition("stretch-10-slide-8mm", "skin motion", {"tape_stretch": 0.10, "skin_slide_mm": 8.0}),
-    Condition("occluders-moderate", "occlusion", {"occluders": "moderate"}),
-    Condition("occluders-heavy", "occlusion", {"occluders": "heavy"}, quick=True),
-    Condition("tape-62-dots", "tape", {"rows": 25, "tape_start_m": 0.04}, quick=True),
+    Condition("stretch-10-slide-8mm", "skin motion", {"tape_stretch": 0.10, "skin_slide_mm": 8.0},
+              note="tape stretch up to 10 % (reference 5 %), skin sliding 8 mm (reference 3 mm)"),
+    Condition("occluders-moderate", "occlusion", {"occluders": "moderate"},
+              note="5000 falling and 8 rolling balls (the paper's moderate occlusion)"),
+    Condition("occluders-heavy", "occlusion", {"occluders": "heavy"}, quick=True,
+              note="10000 falling and 18 rolling balls (the paper's heavy occlusion)"),
+    Condition("tape-62-dots", "tape", {"rows": 25, "tape_start_m": 0.04}, quick=True,
+              note="a long tape: 25 rows (62 dots), starting 4 cm along the back (17 cm in the reference)"),
+    Condition("body-anny", "body", {"body": "anny"},
+              note="the anny body model: its own furrow and scapulae, arms hanging beside the torso"),
+    Condition("body-anny-jogging", "body", {"body": "anny", "motion": "jogging"},
+              note="anny jogging: arms swinging past the flanks hide dots from the side cameras"),
+    Condition("body-obese", "body", {"body_build": "obese"}, note="the procedural torso 1.22 × wider, 1.45 × deeper"),
     Condition("black-on-dark-cluttered", "hard", {"skin_tone": "fitzpatrick-6", "tape_colour": "black",
                                                   "background": "cluttered"}, quick=True),
     Condition("serve-blur-8ms", "hard", {"motion": "serve", "exposure_ms": 8.0}, quick=True),
     Condition("budget-lab", "hard", {"n_cams": 3, "video": True, "video_codec": "mp4v",
                                      "video_bitrate_mbps": 1.5, "calibration_error_px": 1.0, "desync_ms": 5.0,
-                                     "rolling_shutter_ms": 10.0}),
+                                     "rolling_shutter_ms": 10.0},
+              note="three cheap cameras: 1.5 Mbit/s MPEG-4, 1 px calibration, 5 ms desync, rolling shutter"),
+    Condition("anny-jogging-shadows-dark-skin", "hard", {"body": "anny", "motion": "jogging", "lighting": "single",
+                                                      "shadows": True, "skin_tone": "fitzpatrick-6"},
+              note="anny jogging under one shadow-casting light, dark skin"),
 )
+
+
+def describe_conditions(conditions: tuple[Condition, ...] = CONDITIONS) -> str:
+    """A markdown table of the rows: factor, what each changes from :data:`REFERENCE`, quick or not."""
+
+    def value(v: Any) -> str:
+        return f"{v:g}" if isinstance(v, float) else str(v)
+
+    lines = ["| condition | factor | changes from the reference | quick | what it is |", "|---|---|---|:-:|---|"]
+    for c in conditions:
+        changes = ", ".join(f"`{k}={value(v)}`" for k, v in c.changes.items()) or "(none)"
+        lines.append(f"| {c.name} | {c.factor} | {changes} | {'yes' if c.quick else ''} | {c.note} |")
+    return "\n".join(lines) + "\n"
 
 
 def select_conditions(*, quick: bool, only: tuple[str, ...] = ()) -> tuple[Condition, ...]:
