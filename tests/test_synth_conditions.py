@@ -3,6 +3,10 @@ that do not trust the renderer (numbers measured in the written images and calib
 
 from __future__ import annotations
 
+import importlib.util
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import cv2
@@ -193,3 +197,20 @@ def test_every_condition_row_is_documented() -> None:
     assert all(c.settings() for c in CONDITIONS)  # every change names a known setting
     names = [c.name for c in CONDITIONS]
     assert len(names) == len(set(names))
+
+
+@pytest.mark.slow
+@render
+@pytest.mark.skipif(importlib.util.find_spec("anny") is None, reason="the anny body model is not installed")
+def test_conditions_render_anny_after_the_procedural_torso(tmp_path: Path) -> None:
+    """anny crashes a process whose Mesa LLVM was loaded first; the benchmark imports it before
+    any render (in a child process, so a crash fails this test instead of ending the run)."""
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "ANNY_CACHE_DIR": os.environ.get("ANNY_CACHE_DIR", str(root / ".cache" / "anny")),
+           "WARP_CACHE_PATH": os.environ.get("WARP_CACHE_PATH", str(root / ".cache" / "warp"))}
+    done = subprocess.run([sys.executable, "-m", "spinemocap.cli.main", "benchmark", "conditions", "--work",
+                           str(tmp_path / "w"), "--only", "reference,body-anny", "--frames", "1"],
+                          capture_output=True, text=True, env=env, timeout=900, check=False)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "| body-anny" not in done.stdout and "body-anny " in done.stdout
+    assert "unavailable" not in done.stdout, done.stdout

@@ -258,6 +258,10 @@ def run_conditions(conditions: tuple[Condition, ...], work_dir: str | Path, *, n
                    progress: ProgressFn | None = None) -> list[ConditionResult]:
     work = Path(work_dir)
     work.mkdir(parents=True, exist_ok=True)
+    if any(c.settings()["body"] == "anny" for c in conditions):
+        from spinemocap.synth.anny_body import import_before_rendering
+
+        import_before_rendering()  # before the first render of the process, or anny crashes it
     results = []
     for i, condition in enumerate(conditions):
         if progress is not None:

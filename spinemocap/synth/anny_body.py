@@ -75,6 +75,14 @@ def anny_available() -> str | None:
     return None
 
 
+def import_before_rendering() -> None:
+    """Import anny (and torch's triton) now if it is installed: loaded after Mesa's LLVM (any
+    OpenGL render in the process) it crashes the process, so a program that renders other
+    captures before an anny one calls this first."""
+    if anny_available() is None:
+        import anny  # noqa: F401
+
+
 @lru_cache(maxsize=1)
 def _model() -> Any:
     reason = anny_available()
