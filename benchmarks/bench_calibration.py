@@ -69,6 +69,7 @@ def board(args: argparse.Namespace, out: Path) -> None:
 
 
 def refine(args: argparse.Namespace, out: Path) -> None:
+    from spinemocap.calibration.gauge import gauge_similarity
     from spinemocap.calibration.perturb import perturb_rig
     from spinemocap.evaluation.tracks import evaluate_track
     from spinemocap.io.anipose_toml import read_anipose_toml
@@ -77,40 +78,48 @@ def refine(args: argparse.Namespace, out: Path) -> None:
     from spinemocap.io.track import read_track
     from spinemocap.synth import make_capture
 
-    session = out / "session"
-    make_capture(session, preset=args.preset, n_frames=args.frames, seed=args.seed, motion=args.motion)
-    truth = read_anipose_toml(session / "calibration.toml")
-    gt = load_ground_truth(session)
-
-    def errors(path: Path) -> tuple[float, float]:
-        track = read_track(path)
-        raw = evaluate_track(track, session).overall.mean_mm
-        p, g = track.positions_m, gt.dots_m[track.frames]
-        ok = np.all(np.isfinite(p), axis=-1)
-        aligned = np.linalg.norm(_similarity_aligned(p[ok], g[ok]) - g[ok], axis=1).mean() * 1000
-        return raw, aligned
-
-    _, dt = _cli("track", session, "-o", out / "exact.npz")
-    rows = [("exact calibration", "", *errors(out / "exact.npz"), dt)]
-    exact_points = read_track(out / "exact.npz").positions_m.reshape(-1, 3)
-    exact_points = exact_points[np.all(np.isfinite(exact_points), axis=1)]
-    for scale in (1.67, 3.33):
-        bad = perturb_rig(truth, rotation_deg=0.01 * scale, translation_mm=0.5 * scale, focal_rel=0.001 * scale,
-                          seed=1, relative=args.relative)
-        reproj = float(np.nanmean(np.linalg.norm(bad.project(exact_points) - truth.project(exact_points), axis=-1)))
-        path = out / f"perturbed_{scale}.toml"
-        write_calibration(bad, path, metadata={"fps": 100.0})
-        label = f"{0.01 * scale:.3f}°, {0.5 * scale:.2f} mm, {0.1 * scale:.2f} %"
-        _, dt = _cli("track", session, "-o", out / f"bad_{scale}.npz", "--calibration", path)
-        rows.append((f"perturbed ({reproj:.2f} px)", label, *errors(out / f"bad_{scale}.npz"), dt))
-        stdout, dt = _cli("track", session, "-o", out / f"ref_{scale}.npz", "--calibration", path,
-                          "--refine-calibration")
-        print(stdout)
-        rows.append((f"perturbed ({reproj:.2f} px), refined", label, *errors(out / f"ref_{scale}.npz"), dt))
-    print(f"{args.preset}, {args.frames} frames of {args.motion}{', relative perturbation' if args.relative else ''}")
-    print(f"{'calibration':<34}{'perturbation':<26}{'mean mm':>9}{'aligned mm':>12}{'track s':>9}")
-    for name, label, raw, aligned, dt in rows:
-        print(f"{name:<34}{label:<26}{raw:>9.3f}{aligned:>12.3f}{dt:>9.0f}")
+    rows = []
+    for error_px in args.errors:
+        session = out / f"session_{error_px}"
+        make_capture(session, preset=args.preset, n_frames=args.frames, seed=args.seed, motion=args.motion,
+                     calibration_error_px=error_px)
+        gt = load_ground_truth(session)
+        truth = read_anipose_toml(session / "ground_truth" / "calibration_true.toml")
+        runs = [("exact", session / "ground_truth" / "calibration_true.toml", False),
+                (f"test bed {error_px} px", session / "calibration.toml", False),
+                (f"test bed {error_px} px, refined", session / "calibration.toml", True)]
+        if args.world_error:  # the same size of error with its world-frame part left in (perturb_rig, no gauge kept)
+            scale = error_px / 0.3  # the defaults give about 0.3 px
+            bad = perturb_rig(truth, rotation_deg=0.01 * scale, translation_mm=0.5 * scale, focal_rel=0.001 * scale,
+                              seed=1)
+            write_calibration(bad, out / f"world_{error_px}.toml", metadata={"fps": 100.0})
+            runs += [(f"with world-frame error, {error_px} px", out / f"world_{error_px}.toml", False),
+                     (f"with world-frame error, {error_px} px, refined", out / f"world_{error_px}.toml", True)]
+        tracks = {}
+        for name, calibration, refined in runs:
+            path = out / f"{name.replace(' ', '_').replace(',', '')}.npz"
+            stdout, dt = _cli("track", session, "-o", path, "--calibration", calibration,
+                              *(["--refine-calibration"] if refined else []))
+            if refined:
+                print(stdout)
+            tracks[name] = (read_track(path), dt)
+        # the cameras the tape constrains: those the refinement moved (the others keep their calibration)
+        refined_track = tracks[f"test bed {error_px} px, refined"][0]
+        report = refined_track.meta.refinement.summary
+        names = [c["name"] for c in report["cameras"] if c["before_px"] == c["before_px"]]
+        for name, (track, dt) in tracks.items():
+            p, g = track.positions_m, gt.dots_m[track.frames]
+            ok = np.all(np.isfinite(p), axis=-1)
+            gauge = gauge_similarity(track.rig, truth, names)  # the track's world → the true world
+            raw = evaluate_track(track, session).overall.mean_mm
+            aligned = float(np.linalg.norm(gauge.apply(p[ok]) - g[ok], axis=1).mean() * 1000)
+            world_mm = gauge.inverse().moved_mm(g[ok])
+            dots = float(np.linalg.norm(_similarity_aligned(p[ok], g[ok]) - g[ok], axis=1).mean() * 1000)
+            rows.append((name, raw, world_mm, aligned, dots, dt))
+    print(f"{args.preset}, {args.frames} frames of {args.motion}, seed {args.seed}")
+    print(f"{'calibration':<42}{'raw mm':>8}{'world mm':>10}{'aligned mm':>12}{'dots-aligned':>14}{'track s':>9}")
+    for name, raw, world_mm, aligned, dots, dt in rows:
+        print(f"{name:<42}{raw:>8.3f}{world_mm:>10.3f}{aligned:>12.3f}{dots:>14.3f}{dt:>9.0f}")
 
 
 def main() -> None:
@@ -120,7 +129,9 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=40)
     parser.add_argument("--motion", default="forward-bend")
     parser.add_argument("--seed", type=int, default=5)
-    parser.add_argument("--relative", action="store_true")
+    parser.add_argument("--errors", type=float, nargs="+", default=[0.5, 1.0])
+    parser.add_argument("--world-error", action="store_true",
+                        help="also a perturbation with its world-frame part left in (perturb_rig, no gauge kept)")
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
     out = args.out if args.out is not None else Path(tempfile.mkdtemp(prefix="bench_calibration_"))

@@ -97,6 +97,8 @@ class TrackConfig(BaseModel):
     cameras: list[str] | None = Field(None, description="subset of calibrated cameras (default: all)")
     trim: bool = Field(False, description="trim cameras to the shortest frame count instead of failing")
     translation_unit: Literal["m", "mm"] = Field("m", description="unit of the calibration's translations")
+    check_tape_scale: bool = Field(True, description="before tracking, measure the tape in a few frames with the "
+                                   "calibration and fail when its size is implausible (a unit error)")
     calibration: str | None = Field(None, description="calibration file to use instead of SESSION/calibration.toml "
                                     "(e.g. one refined by calibrate refine)")
     fps: float | None = Field(None, gt=0, le=MAX_RATE_HZ, description="frame rate when the session does not state one")

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from spinemocap.calibration.scale import TapeScale
 from spinemocap.config import TrackConfig
 from spinemocap.errors import ConfigError, Interrupted, OutputError, UserInterrupt
 from spinemocap.geometry import Rig
@@ -279,6 +280,8 @@ def _run_locked(session_path: Path, out_path: Path, partial: Path, config: Track
     write_text_atomic(stamp, json.dumps({"fingerprint": fingerprint, "config": _work_config(config)}))
 
     tape_detector, learn_note = session_tape_detector(session_path, config, frames, registry)
+    if config.check_tape_scale:
+        check_session_tape_scale(session_path, config, frames, layout, registry, tape_detector=tape_detector)
     chunks = _chunks(frames, config.chunk_frames)
     done: dict[int, ChunkResult] = {}
     for chunk in chunks:
@@ -353,6 +356,33 @@ def session_tape_detector(session_path: Path, config: TrackConfig, frames: Seque
         return detector, "none (disabled or weights given)"
     with open_session_for(session_path, config) as session:
         return learn_from_session(detector, session, frames, config.learn_frames)
+
+
+def check_session_tape_scale(session_path: Path, config: TrackConfig, frames: Sequence[int], layout: TapeLayout,
+                             registry: Registry, *, tape_detector: Any = None, n_frames: int = 3) -> TapeScale | None:
+    """Measure the tape in ``n_frames`` evenly spaced frames with the session's calibration and fail with
+    the fix (``--translation-unit``) when its holes are implausibly far from the layout's spacing
+    (:mod:`spinemocap.calibration.scale`); frames without enough holes say nothing. Returns the measurement."""
+    from spinemocap.calibration.scale import check_tape_scale, measure_tape_scale
+    from spinemocap.io.session import FrameReadError
+    from spinemocap.stages.candidates import triangulate_candidates
+    from spinemocap.stages.detect import detect_frame
+
+    spots = np.rint(np.linspace(0, len(frames) - 1, min(n_frames, len(frames)))).astype(int)
+    picks = sorted({frames[k] for k in spots})
+    measured = []
+    with open_session_for(session_path, config) as session:
+        pipeline = build_pipeline(config, session.rig, layout, registry, tape_detector=tape_detector)
+        for _, images in session.iter_frames(picks):
+            if isinstance(images, FrameReadError):
+                continue
+            found = detect_frame(images, pipeline.tape_detector, pipeline.dot_detector)
+            if sum(1 for d in found.dots if len(d)) >= 2:
+                measured.append((found, triangulate_candidates(session.rig, found, pipeline.candidate_params)))
+        scale = measure_tape_scale(session.rig, layout, measured)
+    calibration = config.calibration if config.calibration is not None else str(session_path / "calibration.toml")
+    check_tape_scale(scale, translation_unit=config.translation_unit, calibration=calibration)
+    return scale
 
 
 def _execute(session: Path, config: TrackConfig, chunks: list[list[int]], registry: Registry, layout: TapeLayout,

@@ -249,8 +249,9 @@ def adjust_board(rows: FloatArray, fisheye: BoolArray, free: BoolArray, poses: F
                         success=bool(result.success), message=str(result.message))
 
 
-def _gauge(cams: FloatArray, reference: FloatArray) -> tuple[FloatArray, FloatArray, float]:
-    """Mean centre (3,), mean rotation change (3,) and RMS centre spread of ``cams`` rows."""
+def rig_gauge_rows(cams: FloatArray, reference: FloatArray) -> tuple[FloatArray, FloatArray, float]:
+    """The gauge of camera rows ``cams (C, 15)`` against ``reference (C, 15)``: mean centre (3,), mean
+    rotation change (3,) (mean rotation vector of ``R_refᵀ R``) and RMS spread of the centres."""
     rot = Rotation.from_rotvec(cams[:, :3])
     centres = -np.einsum("nji,nj->ni", rot.as_matrix(), cams[:, 3:6])
     change = (Rotation.from_rotvec(reference[:, :3]).inv() * rot).as_rotvec()  # R_ref^T R: a whole-rig turn is the same for all
@@ -278,7 +279,7 @@ def adjust_points(rows: FloatArray, fisheye: BoolArray, free: BoolArray, points_
     """
     rows = np.asarray(rows, dtype=float).copy()
     reference = rows.copy()
-    ref_mean, _, ref_spread = _gauge(reference, reference)
+    ref_mean, _, ref_spread = rig_gauge_rows(reference, reference)
     n_cams, n_points = len(rows), len(points_m)
     free_idx = np.flatnonzero(free)
     nf = len(free_idx)
@@ -291,7 +292,7 @@ def adjust_points(rows: FloatArray, fisheye: BoolArray, free: BoolArray, points_
     def residual(x: FloatArray) -> FloatArray:
         cams, pts = unpack(x)
         reproj = (project_rows(cams, fisheye, cam_index, pts[point_index]) - pixels).ravel()
-        mean, change, spread = _gauge(cams, reference)
+        mean, change, spread = rig_gauge_rows(cams, reference)
         gauge = gauge_weight * np.r_[mean - ref_mean, change, spread - ref_spread]
         prior = prior_weight * (x[:n_prior] - x0[:n_prior])
         return np.concatenate([reproj, gauge, prior])
@@ -315,8 +316,7 @@ def adjust_points(rows: FloatArray, fisheye: BoolArray, free: BoolArray, points_
             step[col] = h
             cp, _ = unpack(x + step)
             cm, _ = unpack(x - step)
-            gp = np.r_[_gauge(cp, reference)[0], _gauge(cp, reference)[1], _gauge(cp, reference)[2]]
-            gm = np.r_[_gauge(cm, reference)[0], _gauge(cm, reference)[1], _gauge(cm, reference)[2]]
+            gp, gm = np.r_[rig_gauge_rows(cp, reference)], np.r_[rig_gauge_rows(cm, reference)]
             rows_.append(2 * n_obs + np.arange(7))
             cols_.append(np.full(7, col))
             vals_.append(gauge_weight * (gp - gm) / (2 * h))

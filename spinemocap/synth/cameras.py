@@ -19,7 +19,14 @@ ghost copies. The image speed is measured per frame and camera from the ground-t
 rotation, translation, focal length and principal point perturbed along a random direction
 (seeded), scaled per camera so that the root-mean-square distance between the true and the
 written projections of the ground-truth hole centres the camera sees equals the requested
-``calibration_error_px``. What a calibration tool would report is smaller, since part of such an
+``calibration_error_px``; the written rig is then moved by the world similarity that gives it the
+true rig's gauge (mean camera centre, mean rotation, RMS spread of the centres) over the cameras
+that see the tape, and the scales are iterated until each camera's error is the requested one. The
+error is then the cameras' *internal* error — their poses and intrinsics relative to one another,
+what a reprojection error measures and a refinement from the tape can remove — and the world frame
+is exact, as it is when a calibration takes its world frame from a board on the floor (see
+:mod:`spinemocap.calibration.gauge`; the error of that board's pose is one similarity of the whole
+world, a separate error no camera sees). What a calibration tool would report is smaller, since part of such an
 error is absorbed by the 3D points: :func:`triangulation_residual_px` triangulates the true image
 positions with the written rig and reprojects them (the "reprojection error" of Anipose or
 Pose2Sim), and both figures are stated in the ground truth.
@@ -27,6 +34,7 @@ Pose2Sim), and both figures are stated in the ground truth.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -119,7 +127,7 @@ def _perturbed(camera: Camera, direction: FloatArray, scale: float) -> Camera:
     k[:2, 2] += scale * pp_d
     return Camera(name=camera.name, size_px=camera.size_px, matrix=k, distortion=camera.distortion,
                   rotation_rodrigues=matrix_to_rodrigues(rotation),
-                  translation_m=camera.translation_m + scale * trans_d)
+                  translation_m=camera.translation_m + scale * trans_d, fisheye=camera.fisheye)
 
 
 def _rms(a: FloatArray, b: FloatArray) -> float:
@@ -127,17 +135,21 @@ def _rms(a: FloatArray, b: FloatArray) -> float:
     return float(np.sqrt(np.mean(d[np.isfinite(d)] ** 2)))
 
 
-def perturb_rig(rig: Rig, points_m: list[FloatArray], error_px: float, *, seed: int) -> tuple[Rig, FloatArray]:
+def perturb_rig(rig: Rig, points_m: list[FloatArray], error_px: float, *, seed: int,
+                gauge_names: Sequence[str] | None = None) -> tuple[Rig, FloatArray]:
     """The rig to write: each camera perturbed so that its points ``points_m[c] (N_c, 3)`` project
-    ``error_px`` (RMS) away from the true projections. Returns the rig and the achieved RMS (C,)."""
+    ``error_px`` (RMS) away from the true projections, with the true rig's gauge over the cameras
+    ``gauge_names`` (default all; see the module notes). Returns the rig and the achieved RMS (C,)."""
     if error_px < 0:
         raise UsageError(f"calibration error must be ≥ 0 px, got {error_px}")
     if error_px == 0:
         return rig, np.zeros(len(rig))
+    from spinemocap.calibration.gauge import without_gauge_error
+
     rng = np.random.default_rng([seed, 0xCA1E])
-    cams, achieved = [], []
-    for cam, pts in zip(rig, points_m, strict=True):
-        pts = np.asarray(pts, dtype=float).reshape(-1, 3)
+    points = [np.asarray(pts, dtype=float).reshape(-1, 3) for pts in points_m]
+    directions, scales = [], []
+    for cam, pts in zip(rig, points, strict=True):
         if not len(pts):
             raise UsageError(f"camera {cam.name} sees no hole: cannot size its calibration error")
         f = float(cam.matrix[0, 0])
@@ -146,17 +158,20 @@ def perturb_rig(rig: Rig, points_m: list[FloatArray], error_px: float, *, seed: 
         # one pixel's worth of each parameter, so that all of them contribute alike
         unit = np.concatenate([np.full(3, 1.0 / f), np.full(3, depth / f), [1.0 / spread], np.ones(2)])
         direction = rng.normal(size=9) * unit
-        true_px = cam.project(pts)
-        scale = error_px / max(_rms(_perturbed(cam, direction, 1.0).project(pts), true_px), 1e-12)
-        for _ in range(4):  # secant steps on a nearly linear function of the scale
-            err = _rms(_perturbed(cam, direction, scale).project(pts), true_px)
-            if abs(err - error_px) < 1e-4 * error_px:
-                break
-            scale *= error_px / err
-        written = _perturbed(cam, direction, scale)
-        cams.append(written)
-        achieved.append(_rms(written.project(pts), true_px))
-    return Rig(tuple(cams)), np.array(achieved)
+        directions.append(direction)
+        scales.append(error_px / max(_rms(_perturbed(cam, direction, 1.0).project(pts), cam.project(pts)), 1e-12))
+    names = list(rig.names if gauge_names is None else gauge_names)
+    scale = np.array(scales)
+    for _ in range(12):  # each camera's error is nearly linear in its own scale; the gauge couples them weakly
+        written = Rig(tuple(_perturbed(cam, d, k) for cam, d, k in zip(rig, directions, scale, strict=True)))
+        if len(names) >= 2:
+            written = without_gauge_error(written, rig, names)
+        achieved = np.array([_rms(w.project(pts), cam.project(pts)) for w, cam, pts in zip(written, rig, points,
+                                                                                           strict=True)])
+        if np.all(np.abs(achieved - error_px) < 1e-4 * error_px):
+            break
+        scale = scale * error_px / np.maximum(achieved, 1e-12)
+    return written, achieved
 
 
 def triangulation_residual_px(true_rig: Rig, written_rig: Rig, points_m: FloatArray,
