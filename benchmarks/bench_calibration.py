@@ -2,15 +2,17 @@
 with and without `track --refine-calibration`; prints tables (docs/benchmarks.md, "Calibration").
 
     python benchmarks/bench_calibration.py board --preset half --frames 40 [--out DIR]
-    python benchmarks/bench_calibration.py refine --preset small --frames 100 --motion forward-bend [--out DIR]
+    python benchmarks/bench_calibration.py refine --preset small --frames 40 --motion forward-bend [--world-error] [--out DIR]
 
 ``board``: camera-centre errors against the true rig (in the origin board's frame, and after the best
 similarity transform, which separates the calibration from the pose of the one origin board).
-``refine``: mean 3D error (``evaluate_track``) of tracks made with the exact calibration, with the
-calibration perturbed (0.5 px and 1 px conditions; ``perturb_rig``), and with the perturbed one refined;
-raw, and after the best similarity transform of the whole track onto the ground truth (what is left
-when the world frame's own error — which no self-calibration can see — is taken out); ``--relative``
-perturbs only the cameras' poses relative to one another.
+``refine``: mean 3D error (``evaluate_track``) of tracks made with the exact calibration, with the test
+bed's calibration error (``synth --calibration-error-px``: internal error only, the world frame exact at
+the tape) and with it refined (``track --refine-calibration``); ``--world-error`` adds a perturbation
+whose world frame is off too (``calibration.perturb.perturb_rig``). Columns: raw; "world", how far the
+calibration's world-frame error moves the tape (``calibration.gauge.scene_gauge``: from the calibration
+and the holes' true images, not from the track); "aligned", the track with that world-frame error
+taken out; "shape", after the best similarity of the track itself onto the ground truth.
 """
 
 from __future__ import annotations
@@ -69,7 +71,7 @@ def board(args: argparse.Namespace, out: Path) -> None:
 
 
 def refine(args: argparse.Namespace, out: Path) -> None:
-    from spinemocap.calibration.gauge import gauge_similarity
+    from spinemocap.calibration.gauge import scene_gauge
     from spinemocap.calibration.perturb import perturb_rig
     from spinemocap.evaluation.tracks import evaluate_track
     from spinemocap.io.anipose_toml import read_anipose_toml
@@ -103,23 +105,22 @@ def refine(args: argparse.Namespace, out: Path) -> None:
             if refined:
                 print(stdout)
             tracks[name] = (read_track(path), dt)
-        # the cameras the tape constrains: those the refinement moved (the others keep their calibration)
-        refined_track = tracks[f"test bed {error_px} px, refined"][0]
-        report = refined_track.meta.refinement.summary
-        names = [c["name"] for c in report["cameras"] if c["before_px"] == c["before_px"]]
+        dots, seen = gt.dots_m.reshape(-1, 3), gt.visible.reshape(-1, len(truth)).T  # (T·D, 3), (C, T·D)
         for name, (track, dt) in tracks.items():
             p, g = track.positions_m, gt.dots_m[track.frames]
             ok = np.all(np.isfinite(p), axis=-1)
-            gauge = gauge_similarity(track.rig, truth, names)  # the track's world → the true world
+            # the calibration's world-frame error at the tape: true world → the track's (from the calibration
+            # and the true images of the holes, not from the track)
+            gauge = scene_gauge(track.rig, truth, dots, seen)
             raw = evaluate_track(track, session).overall.mean_mm
-            aligned = float(np.linalg.norm(gauge.apply(p[ok]) - g[ok], axis=1).mean() * 1000)
-            world_mm = gauge.inverse().moved_mm(g[ok])
-            dots = float(np.linalg.norm(_similarity_aligned(p[ok], g[ok]) - g[ok], axis=1).mean() * 1000)
-            rows.append((name, raw, world_mm, aligned, dots, dt))
+            aligned = float(np.linalg.norm(gauge.inverse().apply(p[ok]) - g[ok], axis=1).mean() * 1000)
+            world_mm = gauge.moved_mm(g[ok])
+            shape = float(np.linalg.norm(_similarity_aligned(p[ok], g[ok]) - g[ok], axis=1).mean() * 1000)
+            rows.append((name, raw, world_mm, aligned, shape, dt))
     print(f"{args.preset}, {args.frames} frames of {args.motion}, seed {args.seed}")
-    print(f"{'calibration':<42}{'raw mm':>8}{'world mm':>10}{'aligned mm':>12}{'dots-aligned':>14}{'track s':>9}")
-    for name, raw, world_mm, aligned, dots, dt in rows:
-        print(f"{name:<42}{raw:>8.3f}{world_mm:>10.3f}{aligned:>12.3f}{dots:>14.3f}{dt:>9.0f}")
+    print(f"{'calibration':<42}{'raw mm':>8}{'world mm':>10}{'aligned mm':>12}{'shape mm':>10}{'track s':>9}")
+    for name, raw, world_mm, aligned, shape, dt in rows:
+        print(f"{name:<42}{raw:>8.3f}{world_mm:>10.3f}{aligned:>12.3f}{shape:>10.3f}{dt:>9.0f}", flush=True)
 
 
 def main() -> None:

@@ -23,12 +23,14 @@ def _board_args(info) -> list[str]:
             f"{b.squares_x}x{b.squares_y}", "--origin", "wall", "--origin-frame", "0"]
 
 
-def _check_board_calibration(recording: Path, info, tmp_path: Path, *, max_px: float, max_mm: float) -> None:
+def _check_board_calibration(recording: Path, info, tmp_path: Path, *, max_px: float, max_mm: float,
+                             extra: tuple[str, ...] = ()) -> None:
     out = tmp_path / "calibration.toml"
-    assert run(["calibrate", "board", str(recording), "-o", str(out), "-q", *_board_args(info)]) == 0
+    assert run(["calibrate", "board", str(recording), "-o", str(out), "-q", *_board_args(info), *extra]) == 0
     rig = read_anipose_toml(out)
     truth = info.rig_in_board_frame
     assert rig.names == truth.names
+    assert [c.fisheye for c in rig] == [c.fisheye for c in truth]
     error_mm = np.linalg.norm(rig.centres_m - truth.centres_m, axis=1) * 1000
     assert error_mm.max() < max_mm, error_mm
     import tomllib
@@ -45,6 +47,15 @@ def test_calibrate_board_recovers_the_rendered_rig(tmp_path: Path, capsys: pytes
     _check_board_calibration(tmp_path / "board", info, tmp_path, max_px=0.2, max_mm=1.0)
     out = capsys.readouterr().out
     assert "mean reprojection error" in out and out.count("cam") >= 6
+
+
+@pytest.mark.slow
+def test_calibrate_board_fisheye(tmp_path: Path) -> None:
+    """The ``small-fisheye`` rig (f = 600 px, OpenCV fisheye lenses, 1.2 m arc), 30 board poses, ``--fisheye``:
+    measured 0.086 px and centres within 0.5–1.6 mm."""
+    info = make_board_capture(tmp_path / "board", preset="small-fisheye", n_frames=30, seed=0)
+    assert all(c.fisheye for c in info.rig)
+    _check_board_calibration(tmp_path / "board", info, tmp_path, max_px=0.2, max_mm=2.5, extra=("--fisheye",))
 
 
 def test_calibrate_board_warns_about_few_views_and_fails_clearly(tmp_path: Path,

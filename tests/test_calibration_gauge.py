@@ -1,4 +1,4 @@
-"""A rig's gauge (world frame) apart from its internal error; the test bed's calibration error; the tape's scale."""
+"""A rig's gauge (world frame at the scene) apart from its internal error; the tape's scale before tracking."""
 
 from __future__ import annotations
 
@@ -8,13 +8,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from spinemocap.calibration.bundle import camera_rows, rig_gauge_rows
-from spinemocap.calibration.gauge import (
-    Similarity,
-    gauge_similarity,
-    transform_rig,
-    without_gauge_error,
-)
+from spinemocap.calibration.gauge import Similarity, fit_similarity, scene_gauge, transform_rig
 from spinemocap.calibration.perturb import perturb_rig
 from spinemocap.calibration.scale import TapeScale, check_tape_scale, layout_spacing_mm
 from spinemocap.cli.main import run
@@ -27,55 +21,34 @@ from spinemocap.synth.presets import build_rig, rig_preset
 TARGET = np.array([0.0, 0.0, 1.1])
 
 
-def _rig():
-    return build_rig(rig_preset("small"), TARGET, seed=0)
+def _scene(n: int = 60, seed: int = 0) -> np.ndarray:
+    return TARGET + np.random.default_rng(seed).uniform(-0.15, 0.15, (n, 3))
 
 
-def test_a_world_similarity_changes_no_projection_and_is_recovered() -> None:
-    truth = _rig()
+def test_a_world_similarity_changes_no_projection_and_is_the_scene_gauge() -> None:
+    truth = build_rig(rig_preset("small"), TARGET, seed=0)
     moved = Similarity(1.002, Rotation.from_rotvec([0.01, -0.02, 0.005]).as_matrix(), [0.01, -0.02, 0.03])
     rig = transform_rig(truth, moved)
-    points = TARGET + np.random.default_rng(0).uniform(-0.2, 0.2, (20, 3))
+    points = _scene()
     assert np.abs(rig.project(moved.apply(points)) - truth.project(points)).max() < 1e-8
-    back = gauge_similarity(rig, truth)  # rig's world → the true one: the inverse of ``moved``
-    assert np.abs(back.apply(moved.apply(points)) - points).max() < 1e-9
-    assert back.inverse().moved_mm(points) == pytest.approx(moved.moved_mm(points), rel=1e-6)
+    gauge = scene_gauge(rig, truth, points)  # the true world → rig's: ``moved`` itself
+    assert np.abs(gauge.apply(points) - moved.apply(points)).max() < 1e-9
+    assert np.abs(gauge.inverse().apply(gauge.apply(points)) - points).max() < 1e-12
+    fitted = fit_similarity(points, moved.apply(points))
+    assert fitted.scale == pytest.approx(1.002) and fitted.moved_mm(points) == pytest.approx(moved.moved_mm(points))
 
 
-def test_keep_gauge_leaves_only_the_internal_error() -> None:
-    truth = _rig()
+def test_keep_gauge_at_leaves_only_the_internal_error() -> None:
+    truth = build_rig(rig_preset("small"), TARGET, seed=0)
+    points = _scene()
     bad = perturb_rig(truth, rotation_deg=0.05, translation_mm=2.0, seed=4)
-    kept = perturb_rig(truth, rotation_deg=0.05, translation_mm=2.0, seed=4, keep_gauge=True)
-    reference = camera_rows(truth)
-    mean, change, spread = rig_gauge_rows(camera_rows(kept), reference)
-    true_mean, _, true_spread = rig_gauge_rows(reference, reference)
-    assert np.abs(mean - true_mean).max() < 1e-12 and np.abs(change).max() < 1e-12
-    assert spread == pytest.approx(true_spread, rel=1e-12)
-    points = TARGET + np.random.default_rng(1).uniform(-0.2, 0.2, (50, 3))
-    assert gauge_similarity(bad, truth).moved_mm(points) > 0.3  # the plain perturbation moves the world
-    assert gauge_similarity(kept, truth).moved_mm(points) < 1e-9
-    # over a subset of the cameras
-    names = list(truth.names[1:5])
-    sub = without_gauge_error(bad, truth, names)
-    assert gauge_similarity(sub, truth, names).moved_mm(points) < 1e-9
-    assert gauge_similarity(sub, truth).moved_mm(points) > 1e-3
-
-
-def test_the_test_beds_calibration_error_is_internal(render_capture) -> None:
-    """``calibration_error_px``: each camera off by the requested RMS, the world frame (gauge) true over the
-    cameras that see the tape."""
-    from spinemocap.io.ground_truth import load_ground_truth
-
-    info = render_capture(preset="small", n_frames=2, seed=3, noise=False, calibration_error_px=0.5)
-    gt = load_ground_truth(info.session_dir)
-    names = gt.meta.capture["calibration_gauge_cameras"].split(",")
-    assert len(names) >= 2
-    assert gt.meta.capture["calibration_error_achieved_px"] == pytest.approx([0.5] * 6, rel=0.01)
-    written = read_anipose_toml(info.session_dir / "calibration.toml")
-    truth = read_anipose_toml(info.session_dir / "ground_truth" / "calibration_true.toml")
-    dots = gt.dots_m.reshape(-1, 3)
-    assert gauge_similarity(written, truth, names).moved_mm(dots) < 1e-6
-    assert np.abs(written.centres_m - truth.centres_m).max() > 1e-4  # but the cameras are off
+    kept = perturb_rig(truth, rotation_deg=0.05, translation_mm=2.0, seed=4, keep_gauge_at=points)
+    assert scene_gauge(bad, truth, points).moved_mm(points) > 0.3  # the plain perturbation moves the scene
+    assert scene_gauge(kept, truth, points).moved_mm(points) < 1e-3  # triangulation: equivariant to 1e-7
+    # the internal error is the same: the two rigs differ by one similarity
+    assert np.abs(kept.project(points) - transform_rig(bad, scene_gauge(bad, truth, points).inverse())
+                  .project(points)).max() < 1e-6
+    assert np.abs(kept.project(points) - truth.project(points)).max() > 0.1
 
 
 def test_tape_scale_messages_name_the_fix() -> None:
@@ -96,8 +69,8 @@ def test_tape_scale_messages_name_the_fix() -> None:
 @pytest.mark.slow
 def test_track_fails_on_a_calibration_in_the_wrong_unit(render_capture, tmp_path: Path,
                                                         capsys: pytest.CaptureFixture[str]) -> None:
-    """A rendered capture whose calibration is in millimetres (read as metres), or scaled by 8 or 0.1 (a wrong board
-    square size: cameras at plausible distances) fails before tracking, naming --translation-unit."""
+    """A rendered capture whose calibration is in millimetres (read as metres), or scaled by 8 or 0.1 (a wrong
+    board square size: cameras at plausible distances) fails before tracking, naming --translation-unit."""
     from spinemocap.config import TrackConfig
     from spinemocap.io.layout_file import resolve_layout
     from spinemocap.plugin.registry import Registry

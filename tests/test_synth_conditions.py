@@ -67,13 +67,19 @@ def test_written_calibration_is_off_by_the_stated_error(tmp_path: Path) -> None:
     info = make_capture(tmp_path / "s", n_frames=2, seed=3, noise=False, calibration_error_px=0.5)
     gt = load_ground_truth(info.session_dir)
     true_rig, written = gt.true_rig(), read_calibration(info.session_dir / "calibration.toml")
+    per_camera = []
     for c, (cam_t, cam_w) in enumerate(zip(true_rig, written, strict=True)):
         seen = gt.visible[:, :, c] if gt.visible[:, :, c].any() else gt.in_image[:, :, c]  # as the generator sizes it
         pts = gt.dots_m[seen]
-        rms = np.sqrt(np.mean(np.sum((cam_t.project(pts) - cam_w.project(pts)) ** 2, axis=1)))
-        assert rms == pytest.approx(0.5, rel=0.01)
-        assert not np.allclose(cam_t.matrix, cam_w.matrix)
-    assert gt.meta.capture["calibration_error_achieved_px"] == pytest.approx([0.5] * 6, rel=0.01)
+        per_camera.append(np.sqrt(np.mean(np.sum((cam_t.project(pts) - cam_w.project(pts)) ** 2, axis=1))))
+        assert per_camera[-1] > 0.05 and not np.allclose(cam_t.matrix, cam_w.matrix)
+    assert np.sqrt(np.mean(np.square(per_camera))) == pytest.approx(0.5, rel=0.01)  # the RMS over the cameras
+    assert gt.meta.capture["calibration_error_achieved_px"] == pytest.approx(per_camera, rel=1e-6)
+    # internal error only: the written rig triangulates the holes' true images where they are, up to a shape error
+    from spinemocap.calibration.gauge import scene_gauge
+
+    flat_seen = gt.visible.reshape(-1, len(true_rig)).T
+    assert scene_gauge(written, true_rig, gt.dots_m.reshape(-1, 3), flat_seen).moved_mm(gt.dots_m) < 0.01
     residual = gt.meta.capture["calibration_triangulation_residual_px"]
     assert isinstance(residual, float) and 0.05 < residual < 0.5
 

@@ -86,6 +86,37 @@ def _pose_matrix(rvec: FloatArray, tvec: FloatArray) -> FloatArray:
     return out
 
 
+def _fisheye_intrinsics(name: str, size: tuple[int, int], views: list[BoardDetection], board: BoardSpec,
+                        fix_k3: bool) -> tuple[FloatArray, FloatArray, list[FloatArray]]:
+    """``cv2.fisheye.calibrate`` (``k1, k2``, and ``k3, k4`` unless ``fix_k3``), started from a
+    radial–tangential fit's focal length and centre."""
+    objects = [board.object_points_m[d.ids].astype(np.float64).reshape(-1, 1, 3) for d in views]
+    images = [d.pixels.astype(np.float64).reshape(-1, 1, 2) for d in views]
+    start = np.array([[max(size), 0.0, (size[0] - 1) / 2], [0.0, max(size), (size[1] - 1) / 2], [0.0, 0.0, 1.0]])
+    try:
+        _, start, _, _, _ = cv2.calibrateCamera([o.reshape(-1, 3).astype(np.float32) for o in objects],
+                                                [i.reshape(-1, 1, 2).astype(np.float32) for i in images], size,
+                                                start.copy(), None, flags=cv2.CALIB_USE_INTRINSIC_GUESS
+                                                | cv2.CALIB_FIX_K3 | cv2.CALIB_ZERO_TANGENT_DIST)
+    except cv2.error:
+        pass
+    flags = cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC | cv2.fisheye.CALIB_FIX_SKEW | cv2.fisheye.CALIB_USE_INTRINSIC_GUESS
+    if fix_k3:
+        flags |= cv2.fisheye.CALIB_FIX_K3 | cv2.fisheye.CALIB_FIX_K4
+    criteria = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 200, 1e-12)
+    try:
+        _, matrix, dist, rvecs, tvecs = cv2.fisheye.calibrate(objects, images, size, np.asarray(start, dtype=float),
+                                                              np.zeros((4, 1)), flags=flags, criteria=criteria)
+    except cv2.error as exc:
+        raise CalibrationError(f"camera {name!r}: the fisheye intrinsic calibration failed "
+                               f"({str(exc).strip().splitlines()[-1][:120]}); record more, and more varied, board "
+                               "views") from None
+    if not np.all(np.isfinite(matrix)):
+        raise CalibrationError(f"camera {name!r}: the fisheye intrinsic calibration did not converge")
+    return (np.asarray(matrix, dtype=float), np.r_[np.asarray(dist, dtype=float).ravel()[:4], 0.0],
+            [_pose_matrix(r, t) for r, t in zip(rvecs, tvecs, strict=True)])
+
+
 def _intrinsics(name: str, size: tuple[int, int], views: list[BoardDetection], board: BoardSpec, fix_k3: bool
                 ) -> tuple[FloatArray, FloatArray, list[FloatArray]]:
     objects = [board.object_points_m[d.ids].astype(np.float32) for d in views]
@@ -115,7 +146,8 @@ def _spanning_tree(n_cams: int, shared: NDArray[np.int64], root: int) -> list[tu
 
 def calibrate_board(detections: dict[tuple[int, int], BoardDetection], names: tuple[str, ...],
                     sizes_px: tuple[tuple[int, int], ...], board: BoardSpec, *, origin: Origin = "floor",
-                    origin_frame: int | None = None, min_views: int = 10, fix_k3: bool = True) -> BoardCalibration:
+                    origin_frame: int | None = None, min_views: int = 10, fix_k3: bool = True,
+                    fisheye: bool = False) -> BoardCalibration:
     """Calibrate the rig from board detections (see the module docstring).
 
     Parameters
@@ -125,7 +157,10 @@ def calibrate_board(detections: dict[tuple[int, int], BoardDetection], names: tu
     origin : world axes: ``floor``, ``wall`` or ``camera``
     origin_frame : the frame whose board defines the world (default: the first frame with a board)
     min_views : cameras with fewer board views get a warning
-    fix_k3 : keep the sixth-order radial coefficient at zero
+    fix_k3 : keep the higher-order radial coefficients at zero: ``k3`` of the radial–tangential model,
+        ``k3, k4`` of the fisheye model (fitted from views that miss the image corners they diverge there)
+    fisheye : every camera has OpenCV's fisheye model (``cv2.fisheye.calibrate``, then the same bundle
+        adjustment through the fisheye projection)
     """
     n_cams = len(names)
     per_cam: list[list[tuple[int, BoardDetection]]] = [[] for _ in range(n_cams)]
@@ -138,7 +173,9 @@ def calibrate_board(detections: dict[tuple[int, int], BoardDetection], names: tu
     # 2. intrinsics and per-view poses (board → camera)
     matrices, dists, view_pose = [], [], {}
     for c, views in enumerate(per_cam):
-        matrix, dist, poses = _intrinsics(names[c], sizes_px[c], [d for _, d in views], board, fix_k3)
+        views_c = [d for _, d in views]
+        matrix, dist, poses = (_fisheye_intrinsics(names[c], sizes_px[c], views_c, board, fix_k3) if fisheye
+                               else _intrinsics(names[c], sizes_px[c], views_c, board, fix_k3))
         matrices.append(matrix)
         dists.append(np.r_[dist, np.zeros(5 - len(dist))])
         for (f, _), pose in zip(views, poses, strict=True):
@@ -169,8 +206,10 @@ def calibrate_board(detections: dict[tuple[int, int], BoardDetection], names: tu
         rows[c, 6:10] = matrices[c][0, 0], matrices[c][1, 1], matrices[c][0, 2], matrices[c][1, 2]
         rows[c, 10:15] = dists[c]
     free = np.ones(N_CAM, bool)
-    if fix_k3:
+    if fix_k3 or fisheye:  # the fisheye model has four coefficients; the fifth is always zero
         free[14] = False
+    if fisheye and fix_k3:
+        free[12:14] = False  # k3, k4: board views rarely reach the image corners, where only they matter
     frame_index = {f: i for i, f in enumerate(frames)}
     keys = sorted(detections)
     cam_index = np.concatenate([np.full(len(detections[k]), k[0]) for k in keys]).astype(np.int64)
@@ -178,10 +217,10 @@ def calibrate_board(detections: dict[tuple[int, int], BoardDetection], names: tu
     board_points = np.concatenate([board.object_points_m[detections[k].ids] for k in keys])
     pixels = np.concatenate([detections[k].pixels for k in keys])
     poses = np.stack([np.r_[matrix_to_rodrigues(board_in_ref[f][:3, :3]), board_in_ref[f][:3, 3]] for f in frames])
-    fisheye = np.zeros(n_cams, bool)
-    first = adjust_board(rows, fisheye, free, poses, cam_index, view_index, board_points, pixels, fixed_camera=root)
+    lens = np.full(n_cams, fisheye, bool)
+    first = adjust_board(rows, lens, free, poses, cam_index, view_index, board_points, pixels, fixed_camera=root)
     keep = first.residual_px < max(OUTLIER_PX, 5 * float(np.median(first.residual_px)))
-    second = adjust_board(first.rows, fisheye, free, first.extra, cam_index[keep], view_index[keep],
+    second = adjust_board(first.rows, lens, free, first.extra, cam_index[keep], view_index[keep],
                           board_points[keep], pixels[keep], fixed_camera=root, loss="linear")
     # 5. world axes
     poses_ref = {f: _pose_matrix(second.extra[i, :3], second.extra[i, 3:]) for f, i in frame_index.items()}
@@ -205,7 +244,7 @@ def calibrate_board(detections: dict[tuple[int, int], BoardDetection], names: tu
         out_rows[c, 0:3] = matrix_to_rodrigues(cam_from_world[:3, :3])
         out_rows[c, 3:6] = cam_from_world[:3, 3]
     like = Rig(tuple(Camera(name=n, size_px=s, matrix=np.eye(3), distortion=np.zeros(5), rotation_rodrigues=np.zeros(3),
-                            translation_m=np.zeros(3)) for n, s in zip(names, sizes_px, strict=True)))
+                            translation_m=np.zeros(3), fisheye=fisheye) for n, s in zip(names, sizes_px, strict=True)))
     rig = rig_from_rows(out_rows, like)
     kept_cam = cam_index[keep]
     reports = []

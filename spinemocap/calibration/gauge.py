@@ -1,22 +1,22 @@
-"""A rig's gauge: where its world frame is (mean camera pose and scale), apart from the cameras' consistency.
+"""A rig's gauge: where its world frame puts the scene, apart from the cameras' consistency.
 
 Any calibration of a rig can be moved by a similarity of the world (turn, shift, scale) without
-changing a single reprojection: the images fix the cameras' poses relative to one another, not
-where the world is. A calibration's world frame comes from somewhere else — a board on the floor, a
-chosen camera. Its error therefore splits into the **internal** error (the cameras' poses and
-intrinsics relative to one another, what reprojection errors see and what a self-calibration from
-the tape can remove) and the **gauge** error: one similarity of the whole world, which no
-self-calibration can see.
+changing a single reprojection: the images fix the cameras relative to one another, not where the
+world is. A calibration's world frame comes from elsewhere — a board on the floor, a chosen camera.
+Its error therefore splits into the **internal** error (what reprojections see, and what a
+self-calibration from the tape can remove) and the **gauge** error: one similarity of the whole
+world, which no self-calibration can see.
 
-The gauge is measured by the quantities :func:`spinemocap.calibration.bundle.adjust_points` holds
-(so that a refinement and this module agree): over a set of cameras, their mean centre, their mean
-rotation change (the mean rotation vector of ``R_refᵀ R``, the same for every camera when the whole
-rig turns) and the RMS spread of their centres about the mean.
+The gauge is measured **at the scene**, not at the cameras: the similarity that best maps the true
+points onto where the calibration triangulates their true images (:func:`scene_gauge`). For narrow
+lenses far from a small scene, a principal point off by a fraction of a pixel, or a focal length
+traded against the camera's distance, moves the triangulated scene as a whole as much as the
+cameras' poses do; a gauge over the camera poses alone misses that (measured on the test bed: a rig
+with its cameras' mean pose and spread exact put the tape 0.5 mm off).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,7 +24,6 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
 from spinemocap._arrays import set_frozen
-from spinemocap.calibration.bundle import camera_rows, rig_gauge_rows
 from spinemocap.geometry import Camera, Rig
 from spinemocap.geometry.camera import matrix_to_rodrigues
 
@@ -83,29 +82,37 @@ def transform_rig(rig: Rig, similarity: Similarity) -> Rig:
     return Rig(tuple(cams))
 
 
-def gauge_similarity(rig: Rig, reference: Rig, names: Sequence[str] | None = None) -> Similarity:
-    """The world similarity that gives ``rig`` the gauge of ``reference`` over the cameras ``names`` (default all).
+def fit_similarity(points_m: ArrayLike, onto_m: ArrayLike) -> Similarity:
+    """The similarity that best maps ``points_m (N, 3)`` onto ``onto_m (N, 3)`` (least squares, Umeyama);
+    rows with a NaN are left out."""
+    a, b = np.asarray(points_m, dtype=float).reshape(-1, 3), np.asarray(onto_m, dtype=float).reshape(-1, 3)
+    ok = np.all(np.isfinite(a) & np.isfinite(b), axis=1)
+    a, b = a[ok], b[ok]
+    if len(a) < 3:
+        raise ValueError("a similarity needs at least three points")
+    ma, mb = a.mean(axis=0), b.mean(axis=0)
+    u, sv, vt = np.linalg.svd((b - mb).T @ (a - ma))
+    d = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))])
+    rot = u @ d @ vt
+    scale = float(np.trace(np.diag(sv) @ d) / np.sum((a - ma) ** 2))
+    return Similarity(scale, rot, mb - scale * rot @ ma)
 
-    ``transform_rig(rig, gauge_similarity(rig, reference))`` has the reference's mean camera centre,
-    mean rotation (zero mean rotation change) and RMS centre spread over those cameras; the inverse
-    is ``rig``'s gauge error: the map from the reference's world to ``rig``'s.
+
+def scene_gauge(rig: Rig, reference: Rig, points_m: ArrayLike, seen: NDArray[np.bool_] | None = None) -> Similarity:
+    """``rig``'s gauge error at the scene: the similarity from the reference's world to ``rig``'s that best
+    maps the points ``points_m (N, 3)`` onto their triangulation by ``rig`` from their images in
+    ``reference`` (in the cameras ``seen (C, N)``, default all; points seen by fewer than two left out).
+
+    The identity for a rig whose error is internal only; :func:`without_scene_gauge` removes it.
     """
-    names = list(rig.names if names is None else names)
-    own, ref = rig.subset(names), camera_rows(reference.subset(names))
-    ref_mean, _, ref_spread = rig_gauge_rows(ref, ref)
-    spread = rig_gauge_rows(camera_rows(own), ref)[2]
-    if len(names) < 2 or spread <= 0 or ref_spread <= 0:
-        raise ValueError("a gauge needs at least two cameras at distinct centres")
-    rot = np.eye(3)
-    for _ in range(8):  # the mean rotation change is nearly linear in the turn: 2–3 steps
-        change = rig_gauge_rows(camera_rows(transform_rig(own, Similarity(1.0, rot, np.zeros(3)))), ref)[1]
-        if np.linalg.norm(change) < 1e-14:
-            break
-        rot = Rotation.from_rotvec(change).as_matrix() @ rot
-    scale = ref_spread / spread
-    return Similarity(scale, rot, ref_mean - scale * rot @ own.centres_m.mean(axis=0))
+    pts = np.asarray(points_m, dtype=float).reshape(-1, 3)
+    pixels = reference.project(pts)  # (C, N, 2)
+    if seen is not None:
+        pixels = np.where(np.asarray(seen, dtype=bool)[..., None], pixels, np.nan)
+    use = np.sum(np.all(np.isfinite(pixels), axis=-1), axis=0) >= 2
+    return fit_similarity(pts[use], rig.triangulate(pixels[:, use]))
 
 
-def without_gauge_error(rig: Rig, reference: Rig, names: Sequence[str] | None = None) -> Rig:
-    """``rig`` moved into the reference's gauge (over ``names``): only its internal error is left."""
-    return transform_rig(rig, gauge_similarity(rig, reference, names))
+def without_scene_gauge(rig: Rig, reference: Rig, points_m: ArrayLike, seen: NDArray[np.bool_] | None = None) -> Rig:
+    """``rig`` moved so that it triangulates the scene where the reference does, up to its internal error."""
+    return transform_rig(rig, scene_gauge(rig, reference, points_m, seen).inverse())

@@ -2,28 +2,26 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation
 
-from spinemocap.calibration.gauge import without_gauge_error
+from spinemocap.calibration.gauge import without_scene_gauge
 from spinemocap.geometry import Camera, Rig
 from spinemocap.geometry.camera import matrix_to_rodrigues
 
 
 def perturb_rig(rig: Rig, *, rotation_deg: float = 0.01, translation_mm: float = 0.5, focal_rel: float = 0.001,
-                seed: int = 0, keep_gauge: bool | Sequence[str] = False) -> Rig:
+                seed: int = 0, keep_gauge_at: ArrayLike | None = None) -> Rig:
     """Every camera turned by ``rotation_deg`` about a random axis, its centre moved by ``translation_mm`` in a
     random direction, and its focal lengths scaled by ``1 ± focal_rel`` (random sign); the rest unchanged.
 
     The defaults give about 0.3 px of reprojection error on the ``small`` rig.
 
-    ``keep_gauge``: move the perturbed rig by the world similarity that gives it the original's gauge
-    (mean camera centre, mean rotation, RMS centre spread; :mod:`spinemocap.calibration.gauge`) over
-    all cameras (``True``) or the named ones, so that only the cameras' poses and focal lengths
-    relative to one another are wrong, not where the world is: the error that no self-calibration can
-    see (the world frame's own) is then zero over those cameras.
+    ``keep_gauge_at (N, 3)``: points of the scene; the perturbed rig is moved by the world similarity
+    that makes it triangulate their true images where they are (up to its internal error;
+    :func:`~spinemocap.calibration.gauge.without_scene_gauge`), so that only the cameras relative to one
+    another are wrong, not where the world is: the error no self-calibration can see is then zero.
     """
     rng = np.random.default_rng([seed, 0xE770])
     axes = rng.normal(size=(len(rig), 3))
@@ -41,6 +39,4 @@ def perturb_rig(rig: Rig, *, rotation_deg: float = 0.01, translation_mm: float =
                            rotation_rodrigues=matrix_to_rodrigues(rotation), translation_m=-rotation @ centre,
                            fisheye=cam.fisheye))
     bad = Rig(tuple(cams))
-    if keep_gauge is False:
-        return bad
-    return without_gauge_error(bad, rig, None if keep_gauge is True else list(keep_gauge))
+    return bad if keep_gauge_at is None else without_scene_gauge(bad, rig, keep_gauge_at)

@@ -5,8 +5,11 @@ it. For a subset of the tracked frames the dots are detected again (with the tra
 each camera's blob nearest to the tracked dot's projection is taken when it is unambiguous, and a
 robust (Huber) bundle adjustment moves the cameras' extrinsics — optionally focal lengths and
 principal points — and the dots' 3D positions to fit those observations. The gauge (where the
-rig is, how it is turned, how large it is) stays the original calibration's: its mean camera
-centre, mean rotation and RMS spread of the centres are held.
+world is, how it is turned, how large it is), which the dots cannot tell, stays the original
+calibration's at the tape: the refined rig is moved by the similarity that best maps the refined dots
+onto the original calibration's triangulation of their refined images, so that both calibrations put
+the scene in the same place and differ only in its shape (:func:`~spinemocap.calibration.gauge.scene_gauge`;
+in the fit itself the cameras' mean pose and spread are held).
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from spinemocap.calibration.bundle import (
     camera_rows,
     rig_from_rows,
 )
+from spinemocap.calibration.gauge import scene_gauge, transform_rig
 from spinemocap.errors import CalibrationError
 from spinemocap.geometry import Rig
 from spinemocap.types import DotStatus, FrameDetections
@@ -154,7 +158,12 @@ def refine_rig(rig: Rig, positions_m: FloatArray, status: NDArray[np.int8], dete
                   np.full(2, prior_centre_px), np.ones(5)]
     result = adjust_points(rows, fisheye, free, points_m, cam_index, point_index, pixels, f_scale_px=f_scale_px,
                            prior_sigma=sigma)
-    adjusted = {c.name: c for c in rig_from_rows(result.rows, sub)}
+    # the gauge at the tape: the refined rig moved so that it triangulates the scene where the original does
+    # (the best similarity from the refined dots to the original calibration's triangulation of their images)
+    fitted = rig_from_rows(result.rows, sub)
+    seen = np.zeros((len(sub), len(points_m)), bool)
+    seen[cam_index, point_index] = True
+    adjusted = {c.name: c for c in transform_rig(fitted, scene_gauge(sub, fitted, result.extra, seen))}
     refined = Rig(tuple(adjusted.get(c.name, c) for c in rig))
     reports = []
     for c, (old, new) in enumerate(zip(rig, refined, strict=True)):

@@ -60,7 +60,10 @@ def board(
     frames: Annotated[str | None, typer.Option(help="START:STOP[:STEP] frames to use.")] = None,
     cameras: Annotated[str | None, typer.Option(help="Comma-separated camera names (default: all).")] = None,
     min_views: Annotated[int, typer.Option(help="Warn for cameras with fewer board views.")] = 10,
-    k3: Annotated[bool, typer.Option("--k3", help="Also fit the sixth-order radial coefficient k3.")] = False,
+    k3: Annotated[bool, typer.Option("--k3", help="Also fit the higher-order radial coefficients: k3 (with "
+                                       "--fisheye: k3 and k4).")] = False,
+    fisheye: Annotated[bool, typer.Option("--fisheye", help="Fisheye lenses: OpenCV's fisheye model for every "
+                                          "camera (k1, k2; k3, k4 with --k3).")] = False,
     overlays: Annotated[Path | None, typer.Option(help="Folder for one overlay picture per camera "
                                                   "(default: OUTPUT's folder/<stem>_overlays).")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
@@ -94,7 +97,8 @@ def board(
                                     progress=lambda done, total: update(done, 0, total))
         sizes = rec.sizes_px()
         result = calibrate_board(detections, rec.camera_names, sizes, spec, origin=origin,  # type: ignore[arg-type]
-                                 origin_frame=origin_frame, min_views=min_views, fix_k3=not k3)
+                                 origin_frame=origin_frame, min_views=min_views, fix_k3=not k3,
+                                 fisheye=fisheye)
         write_calibration(result.rig, output, metadata={
             "adjusted": True, "error": result.mean_reprojection_px, "generator": "spinemocap calibrate board",
             "board": spec.describe(), "origin": result.origin, "origin_frame": result.origin_frame,

@@ -19,10 +19,12 @@ ghost copies. The image speed is measured per frame and camera from the ground-t
 rotation, translation, focal length and principal point perturbed along a random direction
 (seeded), scaled per camera so that the root-mean-square distance between the true and the
 written projections of the ground-truth hole centres the camera sees equals the requested
-``calibration_error_px``; the written rig is then moved by the world similarity that gives it the
-true rig's gauge (mean camera centre, mean rotation, RMS spread of the centres) over the cameras
-that see the tape, and the scales are iterated until each camera's error is the requested one. The
-error is then the cameras' *internal* error — their poses and intrinsics relative to one another,
+``calibration_error_px``; the written rig is then moved by the world similarity that makes it
+triangulate the true images of the tape's holes where they are (best similarity over the holes; the
+scene's gauge, :func:`spinemocap.calibration.gauge.scene_gauge`), which takes away part of each
+camera's error (more of a camera whose perturbation happened to be mostly a move of the whole
+scene), and all perturbations are scaled by one factor until the RMS over the cameras is the requested
+error (the per-camera values are in the ground truth). The error is then the cameras' *internal* error — their poses and intrinsics relative to one another,
 what a reprojection error measures and a refinement from the tape can remove — and the world frame
 is exact, as it is when a calibration takes its world frame from a board on the floor (see
 :mod:`spinemocap.calibration.gauge`; the error of that board's pose is one similarity of the whole
@@ -34,7 +36,6 @@ Pose2Sim), and both figures are stated in the ground truth.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -136,15 +137,19 @@ def _rms(a: FloatArray, b: FloatArray) -> float:
 
 
 def perturb_rig(rig: Rig, points_m: list[FloatArray], error_px: float, *, seed: int,
-                gauge_names: Sequence[str] | None = None) -> tuple[Rig, FloatArray]:
+                scene_m: FloatArray | None = None, scene_seen: NDArray[np.bool_] | None = None
+                ) -> tuple[Rig, FloatArray]:
     """The rig to write: each camera perturbed so that its points ``points_m[c] (N_c, 3)`` project
-    ``error_px`` (RMS) away from the true projections, with the true rig's gauge over the cameras
-    ``gauge_names`` (default all; see the module notes). Returns the rig and the achieved RMS (C,)."""
+    ``error_px`` (RMS) away from the true projections; with ``scene_m (N, 3)`` (seen by the cameras
+    ``scene_seen (C, N)``) the rig is then moved so that it triangulates the scene where the true rig
+    does (the gauge; see the module notes), which changes each camera's error, and all perturbations
+    are scaled by one factor until the RMS over the cameras is ``error_px``. Returns the rig and the
+    achieved RMS per camera (C,)."""
     if error_px < 0:
         raise UsageError(f"calibration error must be ≥ 0 px, got {error_px}")
     if error_px == 0:
         return rig, np.zeros(len(rig))
-    from spinemocap.calibration.gauge import without_gauge_error
+    from spinemocap.calibration.gauge import without_scene_gauge
 
     rng = np.random.default_rng([seed, 0xCA1E])
     points = [np.asarray(pts, dtype=float).reshape(-1, 3) for pts in points_m]
@@ -160,17 +165,19 @@ def perturb_rig(rig: Rig, points_m: list[FloatArray], error_px: float, *, seed: 
         direction = rng.normal(size=9) * unit
         directions.append(direction)
         scales.append(error_px / max(_rms(_perturbed(cam, direction, 1.0).project(pts), cam.project(pts)), 1e-12))
-    names = list(rig.names if gauge_names is None else gauge_names)
-    scale = np.array(scales)
-    for _ in range(12):  # each camera's error is nearly linear in its own scale; the gauge couples them weakly
+    scale = np.array(scales)  # each camera's own perturbation is error_px
+    written = Rig(tuple(_perturbed(cam, d, k) for cam, d, k in zip(rig, directions, scale, strict=True)))
+    achieved = np.array([_rms(w.project(pts), cam.project(pts)) for w, cam, pts in zip(written, rig, points,
+                                                                                       strict=True)])
+    for _ in range(8 if scene_m is not None else 0):  # without the gauge: one common scale to the requested RMS
         written = Rig(tuple(_perturbed(cam, d, k) for cam, d, k in zip(rig, directions, scale, strict=True)))
-        if len(names) >= 2:
-            written = without_gauge_error(written, rig, names)
+        written = without_scene_gauge(written, rig, scene_m, scene_seen)
         achieved = np.array([_rms(w.project(pts), cam.project(pts)) for w, cam, pts in zip(written, rig, points,
                                                                                            strict=True)])
-        if np.all(np.abs(achieved - error_px) < 1e-4 * error_px):
+        overall = float(np.sqrt(np.mean(achieved ** 2)))
+        if abs(overall - error_px) < 1e-4 * error_px:
             break
-        scale = scale * error_px / np.maximum(achieved, 1e-12)
+        scale = scale * error_px / max(overall, 1e-12)
     return written, achieved
 
 

@@ -264,7 +264,7 @@ def make_capture(
     desync_ms : sub-frame offsets between cameras, ``U(0, desync)`` (camera 1 at 0).
     calibration_error_px : RMS pixel error of the written calibration against the true one, which
         is kept as ``ground_truth/calibration_true.toml``: the cameras' internal error, the world
-        frame (gauge) left true over the cameras that see the tape (:mod:`spinemocap.synth.cameras`).
+        frame (gauge) left true at the tape (:mod:`spinemocap.synth.cameras`).
     tape_stretch, skin_slide_mm : peak non-uniform along-tape stretch (0.1 = 10 %) and skin
         sliding amplitude (see :mod:`spinemocap.synth.skin`).
     start_s : time of frame 0 in the motion (e.g. to start at the deepest part of a bend).
@@ -478,11 +478,12 @@ def make_capture(
     # the written calibration: the true rig, or the rig off by calibration_error_px
     seen_points = [dots[visible[:, :, c]] if visible[:, :, c].any() else dots[in_image[:, :, c]]
                    for c in range(n_cams_)]
-    # the world frame (gauge) stays the true one over the cameras that see the tape: they make the track
-    gauge_names = [cam.name for c, cam in enumerate(rig) if visible[:, :, c].any()]
-    gauge_names = gauge_names if len(gauge_names) >= 2 else list(rig.names)
-    written_rig, achieved_px = perturb_rig(rig, seen_points, calibration_error_px, seed=seed, gauge_names=gauge_names)
     flat_seen = visible.reshape(-1, n_cams_).T  # (C, T·D)
+    # the world frame (gauge) stays the true one at the tape: the written rig triangulates the holes' true
+    # images where they are, up to its internal error (at most 2000 evenly spaced dot-frames)
+    pick = np.unique(np.linspace(0, flat_seen.shape[1] - 1, min(2000, flat_seen.shape[1])).round().astype(int))
+    written_rig, achieved_px = perturb_rig(rig, seen_points, calibration_error_px, seed=seed,
+                                           scene_m=dots.reshape(-1, 3)[pick], scene_seen=flat_seen[:, pick])
     residual_px = triangulation_residual_px(rig, written_rig, dots.reshape(-1, 3), flat_seen) \
         if calibration_error_px > 0 else 0.0
     cal_meta: dict[str, object] = {"generator": f"spinemocap {__version__} synth", "preset": rp.name,
@@ -509,7 +510,6 @@ def make_capture(
                  "rolling_shutter_ms": rolling_shutter_ms, "desync_ms": desync_ms,
                  "calibration_error_px": calibration_error_px,
                  "calibration_error_achieved_px": [float(v) for v in achieved_px],
-                 "calibration_gauge_cameras": ",".join(gauge_names) if calibration_error_px > 0 else "",
                  "calibration_triangulation_residual_px": residual_px,
                  "tape_stretch": tape_stretch, "skin_slide_mm": skin_slide_mm, "start_s": start_s,
                  "camera_time_offsets_ms": [float(v) * 1000.0 for v in cam_offsets],
