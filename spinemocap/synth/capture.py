@@ -270,7 +270,8 @@ def make_capture(
     rolling_shutter_ms : readout time top row → bottom row (0: global shutter).
     desync_ms : sub-frame offsets between cameras, ``U(0, desync)`` (camera 1 at 0).
     calibration_error_px : RMS pixel error of the written calibration against the true one, which
-        is kept as ``ground_truth/calibration_true.toml``.
+        is kept as ``ground_truth/calibration_true.toml``: the cameras' internal error, the world
+        frame (gauge) left true at the tape (:mod:`spinemocap.synth.cameras`).
     tape_stretch, skin_slide_mm : peak non-uniform along-tape stretch (0.1 = 10 %) and skin
         sliding amplitude (see :mod:`spinemocap.synth.skin`).
     start_s : time of frame 0 in the motion (e.g. to start at the deepest part of a bend).
@@ -486,8 +487,12 @@ def make_capture(
     # the written calibration: the true rig, or the rig off by calibration_error_px
     seen_points = [dots[visible[:, :, c]] if visible[:, :, c].any() else dots[in_image[:, :, c]]
                    for c in range(n_cams_)]
-    written_rig, achieved_px = perturb_rig(rig, seen_points, calibration_error_px, seed=seed)
     flat_seen = visible.reshape(-1, n_cams_).T  # (C, T·D)
+    # the world frame (gauge) stays the true one at the tape: the written rig triangulates the holes' true
+    # images where they are, up to its internal error (at most 2000 evenly spaced dot-frames)
+    pick = np.unique(np.linspace(0, flat_seen.shape[1] - 1, min(2000, flat_seen.shape[1])).round().astype(int))
+    written_rig, achieved_px = perturb_rig(rig, seen_points, calibration_error_px, seed=seed,
+                                           scene_m=dots.reshape(-1, 3)[pick], scene_seen=flat_seen[:, pick])
     residual_px = triangulation_residual_px(rig, written_rig, dots.reshape(-1, 3), flat_seen) \
         if calibration_error_px > 0 else 0.0
     cal_meta: dict[str, object] = {"generator": f"spinemocap {__version__} synth", "preset": rp.name,
