@@ -18,6 +18,7 @@ Schema: ``schemas/config.schema.json``. Example::
 
 from __future__ import annotations
 
+import logging
 import tomllib
 from pathlib import Path
 from typing import Any, Literal
@@ -26,6 +27,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from spinemocap.errors import ConfigError
 from spinemocap.io._files import read_text_limited, validation_message
+
+log = logging.getLogger(__name__)
 
 MAX_CONFIG_BYTES = 1_000_000
 MAX_RATE_HZ = 1e6
@@ -78,10 +81,15 @@ class TrackConfig(BaseModel):
     """Every option of ``spinemocap track``."""
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, title="spinemocap track configuration")
+    method: str | None = Field(None, description="named method preset (spinemocap methods: default, paper): its "
+                               "options are the base that the config file and the command line override")
     layout: str = Field("kinesio-5cm", description="layout plugin name or layout JSON file")
     rows: int | None = Field(None, ge=2, le=999, description="row count for named layouts")
     tape_detector: str = "classical"
     tape_detector_options: dict[str, Any] = Field(default_factory=dict)
+    tape_detector_fallback: str | None = Field(
+        None, description="tape detector used instead when tape_detector_options names no weights file (one "
+        "warning says so): the paper method's maskrcnn falls back to classical, as no weights ship")
     learn_tape_colour: bool = Field(True, description="before tracking, learn the tape detector's colour model "
                                     "from a few frames of every camera (detectors with a learn() method)")
     learn_frames: int = Field(3, ge=1, le=100, description="frames, evenly spaced over the range, to learn from")
@@ -139,12 +147,37 @@ def read_config_file(path: str | Path) -> dict[str, Any]:
 
 def resolve_config(file_values: dict[str, Any] | None = None, overrides: dict[str, Any] | None = None,
                    *, source: str = "<config>") -> TrackConfig:
-    """Merge file values and command-line overrides (overrides win; None means "not given")."""
+    """Merge a method preset, file values and command-line overrides (later wins; None means "not given").
+
+    Without a ``method`` the overrides replace the file's values key by key. With one (in the file
+    or the overrides), the preset's values (:mod:`spinemocap.methods`) are the base and the file
+    and the overrides are merged over it table by table, so ``[edge_options] point_cost = 1`` over
+    a preset changes that one option. Then, if ``tape_detector_fallback`` is set and no weights
+    file is given to the tape detector, the fallback detector (with its default options) replaces
+    it, and one warning says so.
+    """
+    from spinemocap.methods import merge_layers, method_values
+
     merged: dict[str, Any] = dict(file_values or {})
     for key, value in (overrides or {}).items():
         if value is not None:
             merged[key] = value
+    method = merged.get("method")
+    if isinstance(method, str):
+        merged = merge_layers(method_values(method), file_values or {}, overrides or {})
     try:
-        return TrackConfig.model_validate(merged)
+        config = TrackConfig.model_validate(merged)
     except ValidationError as exc:
         raise ConfigError(validation_message(exc), path=source) from None
+    return apply_detector_fallback(config)
+
+
+def apply_detector_fallback(config: TrackConfig) -> TrackConfig:
+    """``config`` with ``tape_detector_fallback`` in place of a tape detector given no weights file."""
+    fallback = config.tape_detector_fallback
+    if fallback is None or fallback == config.tape_detector or config.tape_detector_options.get("weights"):
+        return config
+    what = f"method {config.method!r}: " if config.method else ""
+    log.warning("%sthe %s tape detector needs a weights file and none was given (--weights FILE; no weights "
+                "ship with spinemocap): the %s detector runs instead", what, config.tape_detector, fallback)
+    return config.model_copy(update={"tape_detector": fallback, "tape_detector_options": {}})

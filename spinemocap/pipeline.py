@@ -114,6 +114,9 @@ class FramePipeline:
         t4 = time.perf_counter()
         timings["fit"] = t4 - t3
         diagnostics["energies"] = energies_record(fit)
+        fit_diagnostics = getattr(self.mrf, "last_diagnostics", None)  # optional (TapeFitter has it)
+        if isinstance(fit_diagnostics, dict) and fit_diagnostics:
+            diagnostics["fit"] = _plain(fit_diagnostics)
         if not np.any(fit.status != DotStatus.MISSING):
             return FrameResult(frame, None, "model fit failed", diagnostics, timings)
         return FrameResult(frame, fit, "", diagnostics, timings)

@@ -39,6 +39,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "spinemocap.cli.detect_cmd",
     "spinemocap.cli.detector_cmd",
     "spinemocap.cli.track_cmd",
+    "spinemocap.cli.methods_cmd",
     "spinemocap.cli.evaluate_cmd",
     "spinemocap.cli.annotate_cmd",
     "spinemocap.cli.inspect_cmd",

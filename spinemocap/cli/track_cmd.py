@@ -55,6 +55,8 @@ def summary_dict(track: Track) -> dict[str, Any]:
 def track(
     session: Annotated[Path, typer.Argument(help="Session folder (calibration.toml + videos/ or images/).")],
     output: Annotated[Path | None, typer.Option("-o", "--output", help="Track file (default SESSION/track.npz).")] = None,
+    method: Annotated[str | None, typer.Option(
+        help="Method preset (spinemocap methods): default or paper; --config and the other options override it.")] = None,
     layout: Annotated[str | None, typer.Option(help="Layout name or JSON file.")] = None,
     rows: Annotated[int | None, typer.Option(help="Row count for named layouts.")] = None,
     detector: Annotated[str | None, typer.Option(help="Tape detector plugin.")] = None,
@@ -87,7 +89,7 @@ def track(
 
     file_values: dict[str, Any] = read_config_file(config) if config is not None else {}
     overrides: dict[str, Any] = {
-        "layout": layout, "rows": rows, "tape_detector": detector, "dot_detector": dots, "solver": solver,
+        "method": method, "layout": layout, "rows": rows, "tape_detector": detector, "dot_detector": dots, "solver": solver,
         "mrf": mrf, "jobs": jobs, "temporal": temporal, "executor": executor, "scheduler": scheduler,
         "fps": fps, "trim": trim or None, "translation_unit": translation_unit,
         "calibration": str(calibration) if calibration is not None else None,

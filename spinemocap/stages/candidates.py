@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 import scipy.sparse as sp
@@ -79,6 +80,11 @@ class CandidateParams:
     visibility_angle_deg : float
         Largest angle between a point's normal and its direction to a camera for that camera to be
         expected to see it (default 60).
+    merge : "retriangulate" or "average"
+        Position of a merged point: the re-triangulation from the union of the views (default) or
+        the paper's mean ``(p1 + p2) / 2`` of the two points (``"average"``; repeated pairwise
+        merges, no group fast path). Either way the merged point must reproject below ``th1_px``
+        in every view of the union.
     """
 
     th1_px: float = 2.0
@@ -91,8 +97,11 @@ class CandidateParams:
     prune_dominated: bool = True
     prune_unseen: bool = True
     visibility_angle_deg: float = 60.0
+    merge: Literal["retriangulate", "average"] = "retriangulate"
 
     def __post_init__(self) -> None:
+        if self.merge not in ("retriangulate", "average"):
+            raise ValueError(f"CandidateParams.merge must be 'retriangulate' or 'average', got {self.merge!r}")
         for name in ("th1_px", "th2_mm", "epipolar_px"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
@@ -380,13 +389,15 @@ def _merge(frame: _Frame, positions: FloatArray, blob_ids: IntArray, err: FloatA
     """
     radius_m = params.th2_mm / 1000.0
     rounds = 0
-    positions, blob_ids, err = _merge_groups(frame, positions, blob_ids, err, radius_m, params.th1_px)
+    average = params.merge == "average"
+    if not average:  # the fast path re-triangulates whole groups
+        positions, blob_ids, err = _merge_groups(frame, positions, blob_ids, err, radius_m, params.th1_px)
     # A pair of two points that a round left unchanged was invalid then (the matching is
     # maximal), and still is: each later round only tries pairs with a point new in the last.
     new = np.ones(len(positions), dtype=bool)
     while rounds < params.max_merge_rounds and len(positions) > 1:
         pairs, union, merged, merged_err = _merge_candidates(frame, positions, blob_ids, radius_m,
-                                                             params.th1_px, new)
+                                                             params.th1_px, new, average=average)
         if len(pairs) == 0:
             break
         chosen = _greedy_matching(pairs, merged_err, len(positions))
@@ -440,16 +451,20 @@ def _merge_groups(frame: _Frame, positions: FloatArray, blob_ids: IntArray, err:
 
 
 def _merge_candidates(frame: _Frame, positions: FloatArray, blob_ids: IntArray, radius_m: float,
-                      th1_px: float, new: NDArray[np.bool_]) -> tuple[IntArray, IntArray, FloatArray, FloatArray]:
-    """Compatible close pairs, one of whose points is ``new``, whose union re-triangulates below
-    ``th1``."""
+                      th1_px: float, new: NDArray[np.bool_], *,
+                      average: bool = False) -> tuple[IntArray, IntArray, FloatArray, FloatArray]:
+    """Compatible close pairs, one of whose points is ``new``, whose merged point (the union's
+    re-triangulation, or with ``average`` the pair's mean) reprojects below ``th1`` in the union."""
     pairs = _compatible_close_pairs(positions, blob_ids, radius_m)
     pairs = pairs[new[pairs[:, 0]] | new[pairs[:, 1]]]
     if len(pairs) == 0:
         return pairs, np.zeros((0, frame.n_cams), dtype=np.int64), np.zeros((0, 3)), np.zeros(0)
     bi, bj = blob_ids[pairs[:, 0]], blob_ids[pairs[:, 1]]
     union = np.where(bi >= 0, bi, bj)  # (M, C)
-    merged = frame.triangulate(union)  # (M, 3)
+    if average:
+        merged = 0.5 * (positions[pairs[:, 0]] + positions[pairs[:, 1]])
+    else:
+        merged = frame.triangulate(union)  # (M, 3)
     merged_err = frame.reprojection_px(merged, union)
     ok = np.all(np.isfinite(merged), axis=1) & (merged_err < th1_px)
     return pairs[ok], union[ok], merged[ok], merged_err[ok]

@@ -45,7 +45,12 @@ class EdgeParams:
         Two selected points must be at least this far apart (no two dots of the tape are closer);
         None (default) uses the lower end of the length band.
     n_e : int or None
-        Upper bound on the number of selected edges; None (default) uses ``layout.n_e``.
+        Upper bound on the number of selected edges; None (default) uses ``n_e_formula``.
+    n_e_formula : "layout" or "paper"
+        Where ``n_e`` comes from when not given: ``"layout"`` (default) the number of edges of the
+        layout's LP graph (``layout.n_e``); ``"paper"`` the paper's formula
+        ``⌊n_row/2⌋·2 + ⌈n_row/2⌉ + (n_row−1)·6`` (``layout.paper_n_e()``, written for its own tape:
+        61 for 9 rows of ``kinesio-5cm``, whose LP graph has 65 edges).
     neighbour_bounds : (int, int) or None
         Selected neighbours required of each selected edge, ``(lo, hi)``; None (default) uses
         ``layout.lp_neighbour_bounds`` with the lower bound lowered by ``lower_bound_relax``.
@@ -97,6 +102,7 @@ class EdgeParams:
     band_mm: tuple[float, float] | None = None
     exclusion_mm: float | None = None
     n_e: int | None = None
+    n_e_formula: Literal["layout", "paper"] = "layout"
     neighbour_bounds: tuple[int, int] | None = None
     lower_bound_relax: int = 2
     degree_bound: int | None = None
@@ -118,6 +124,8 @@ class EdgeParams:
             raise ValueError(f"EdgeParams.edge_count must be 'maximise' or 'decreasing', got {self.edge_count!r}")
         if self.objective not in ("support", "lexicographic"):
             raise ValueError(f"EdgeParams.objective must be 'support' or 'lexicographic', got {self.objective!r}")
+        if self.n_e_formula not in ("layout", "paper"):
+            raise ValueError(f"EdgeParams.n_e_formula must be 'layout' or 'paper', got {self.n_e_formula!r}")
         if self.lower_bound_relax < 0:
             raise ValueError("EdgeParams.lower_bound_relax must be ≥ 0")
         if not self.time_limit_s > 0:
@@ -138,7 +146,10 @@ class EdgeParams:
     def resolved(self, layout: TapeLayout) -> tuple[tuple[float, float], int, tuple[int, int], int]:
         """``(band_mm, n_e, neighbour_bounds, degree_bound)`` for ``layout``."""
         band = self.band_mm if self.band_mm is not None else layout.edge_band_mm
-        n_e = self.n_e if self.n_e is not None else layout.n_e
+        if self.n_e is not None:
+            n_e = self.n_e
+        else:
+            n_e = layout.paper_n_e() if self.n_e_formula == "paper" else layout.n_e
         if self.neighbour_bounds is not None:
             bounds = self.neighbour_bounds
         else:

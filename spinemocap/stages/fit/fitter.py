@@ -18,6 +18,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -41,14 +42,18 @@ STAGES: tuple[str, ...] = ("template", "mrf1", "mrf2", "labels")
 
 @dataclass(frozen=True, slots=True)
 class VariantParams:
-    """Parameters of a fit: ``template``, ``mrf1``, ``mrf2`` (see their classes) and
+    """Parameters of a fit: ``template``, ``mrf1``, ``mrf2`` (see their classes),
     ``label_gate_fraction`` (blob gate of the final support count, fraction of the closest dot
-    spacing). Options from a config arrive as nested tables with these names."""
+    spacing) and ``supplement_cloud`` (MRF1's cloud is ``F`` plus, near template dots without a
+    feasible point, the candidate points the LP left out: :func:`supporting_cloud`; default True,
+    not in the paper, whose MRF1 sees ``F`` only). Options from a config arrive as nested tables
+    with these names."""
 
     template: TemplateParams = field(default_factory=TemplateParams)
     mrf1: Mrf1Params = field(default_factory=Mrf1Params)
     mrf2: Mrf2Params = field(default_factory=Mrf2Params)
     label_gate_fraction: float = 0.35
+    supplement_cloud: bool = True
 
 
 @dataclass(frozen=True, slots=True)
@@ -76,7 +81,7 @@ class StageClock:
 
 def fit_tape(problem: FitProblem, params: VariantParams, optimisers: Optimisers, *,
              previous: TapeFit | None = None, projector: Projector | None = None,
-             clock: StageClock | None = None) -> TapeFit:
+             clock: StageClock | None = None, diagnostics: dict[str, Any] | None = None) -> TapeFit:
     """Fit every dot of ``problem``'s layout, warm-started from ``previous`` when given.
 
     Parameters
@@ -91,6 +96,11 @@ def fit_tape(problem: FitProblem, params: VariantParams, optimisers: Optimisers,
         The rig stacked for projection (built from ``problem.rig`` when not given).
     clock : StageClock, optional
         Receives the stage times.
+    diagnostics : dict, optional
+        Receives what ran: ``template`` (the initialisation's source: search, plain or warm),
+        ``cloud_points`` (MRF1's cloud), ``mrf1`` and ``mrf2`` (each optimiser's diagnostics:
+        ``optimiser`` particle_bp or levenberg_marquardt, and for particle BP the proposals per
+        node and iteration).
 
     Returns
     -------
@@ -104,11 +114,14 @@ def fit_tape(problem: FitProblem, params: VariantParams, optimisers: Optimisers,
     clock.lap("template")
     if init is None:
         return missing_fit(layout.n_dots, FitFailure.NOTHING_TO_FIT)
-    cloud = supporting_cloud(problem, init)
+    cloud = supporting_cloud(problem, init) if params.supplement_cloud else problem.feasible().positions_mm
     r1 = optimisers.mrf1(cloud, init, layout, params.mrf1)
     clock.lap("mrf1")
     r2 = optimisers.mrf2(problem, r1.positions_mm, r1.stretch, params.mrf2, projector=projector)
     clock.lap("mrf2")
+    if diagnostics is not None:
+        diagnostics.update({"template": init.source, "cloud_points": len(cloud),
+                            "mrf1": dict(r1.diagnostics), "mrf2": dict(r2.diagnostics)})
     energies: dict[str, float] = {
         "template_cost": init.cost, "template_margin": init.margin if math.isfinite(init.margin) else 1e9,
         "row_offset": float(init.anchor_row), **r1.energies, **r2.energies,
@@ -129,7 +142,8 @@ class TapeFitter:
     """An MRF variant: :func:`fit_tape` with fixed parameters and optimisers.
 
     Stage times of the last call: ``last_timings_s`` (wall) and ``last_cpu_s`` (this process's
-    CPU time), keys :data:`STAGES` (those that ran).
+    CPU time), keys :data:`STAGES` (those that ran); what ran: ``last_diagnostics`` (see
+    :func:`fit_tape`).
     """
 
     def __init__(self, name: str, params: VariantParams, optimisers: Optimisers) -> None:
@@ -139,6 +153,7 @@ class TapeFitter:
         self._projector: tuple[Rig, Projector] | None = None
         self.last_timings_s: dict[str, float] = {}
         self.last_cpu_s: dict[str, float] = {}
+        self.last_diagnostics: dict[str, Any] = {}
 
     def projector(self, rig: Rig) -> Projector:
         """The stacked projector of ``rig``, built once per rig."""
@@ -148,7 +163,9 @@ class TapeFitter:
 
     def fit(self, problem: FitProblem, *, previous: TapeFit | None = None) -> TapeFit:
         clock = StageClock()
+        diagnostics: dict[str, Any] = {"variant": self.name}
         fit = fit_tape(problem, self.params, self.optimisers, previous=previous,
-                       projector=self.projector(problem.rig), clock=clock)
+                       projector=self.projector(problem.rig), clock=clock, diagnostics=diagnostics)
         self.last_timings_s, self.last_cpu_s = dict(clock.wall_s), dict(clock.cpu_s)
+        self.last_diagnostics = diagnostics
         return fit

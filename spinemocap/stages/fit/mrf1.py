@@ -18,6 +18,7 @@ template from folding). The energy is :func:`spinemocap.stages.fit.mrf1_energy`:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -73,12 +74,14 @@ class Mrf1Params:
 
 @dataclass(frozen=True, slots=True, eq=False)
 class Mrf1Result:
-    """MRF1 output: positions ``(D, 3)`` mm, local stretch ``(D,)``, node normals ``(D, 3)``, energies."""
+    """MRF1 output: positions ``(D, 3)`` mm, local stretch ``(D,)``, node normals ``(D, 3)``, energies,
+    and ``diagnostics`` (the optimiser and its settings: what the track records per frame)."""
 
     positions_mm: FloatArray
     stretch: FloatArray
     normals: FloatArray
     energies: dict[str, float]
+    diagnostics: dict[str, Any] = field(default_factory=dict)
 
 
 def _expected_offsets(init: TemplateInit, layout: TapeLayout, geo: EdgeGeometry) -> FloatArray:
@@ -175,7 +178,11 @@ def mrf1_particle_bp(cloud_mm: FloatArray, init: TemplateInit, layout: TapeLayou
     best, _ = bp.run()
     pos, stretch = best[:, :3], best[:, 3]
     energies = mrf1_energy(pos, stretch, cloud_mm, init.normals, geo, w, model.d_min, init.crosses)
-    return Mrf1Result(pos, stretch, init.normals, energies)
+    diagnostics = {"optimiser": "particle_bp", "particles": params.particles,
+                   "iterations": params.schedule.iterations,
+                   "proposals": {"slice": params.particles, "walk": params.schedule.walkers,
+                                 "mobility": model.mob_width, "k_nearest": min(params.k_nearest, len(cloud_mm))}}
+    return Mrf1Result(pos, stretch, init.normals, energies, diagnostics)
 
 
 # --- continuous ------------------------------------------------------------------------------------
@@ -287,4 +294,6 @@ def mrf1_continuous(cloud_mm: FloatArray, init: TemplateInit, layout: TapeLayout
         assign = new
     x = z.reshape(-1, 4)
     energies = mrf1_energy(x[:, :3], x[:, 3], cloud_mm, init.normals, geo, w, d_min, init.crosses)
-    return Mrf1Result(x[:, :3].copy(), x[:, 3].copy(), init.normals, energies)
+    return Mrf1Result(x[:, :3].copy(), x[:, 3].copy(), init.normals, energies,
+                      {"optimiser": "levenberg_marquardt", "rounds": params.rounds,
+                       "lm_iterations": params.lm_iterations})

@@ -32,12 +32,16 @@ result with the measured dots moved) and refreshed between rounds. Two optimiser
   Gauss–Newton elsewhere); the blob association is one blob per dot and camera (Hungarian) inside
   the gate, refreshed each round;
 * :func:`mrf2_particle_bp` — particle max-product BP (the reference), particles proposed by slice
-  sampling, a random walk and the points of the nearest blobs' rays closest to each dot.
+  sampling and a random walk, augmented (``Mrf2Params``) with the points of the nearest blobs'
+  rays closest to each dot (``blob_rays``, on by default; not in the paper) and with the paper's
+  augmentation: the neighbours' states, as they are and moved by the expected edge vector
+  (``mobility``), and the ``k_nearest`` feasible points of ``F`` nearest each dot.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -75,6 +79,13 @@ class Mrf2Params:
     particles : particles per node (particle BP). Default 12.
     schedule : particle BP schedule. Default 8 iterations, 3 slice steps, walk 1.0 → 0.05 mm.
     seed : random seed of particle BP. Default 0.
+    blob_rays : particle BP proposes, per camera, the points of the nearest blobs' rays closest to
+        each dot's best state (default True; not in the paper).
+    mobility : particle BP proposes each neighbour's state, as it is and moved by the expected
+        edge vector (the layout vector in the current local frame, at MRF1's local stretch): the
+        paper's *mobility* (default False).
+    k_nearest : particle BP proposes the k feasible points (``F``) nearest each dot's best state,
+        the paper's other augmentation (default 0: none).
     """
 
     weights: Mrf2Weights = field(default_factory=Mrf2Weights)
@@ -84,16 +95,25 @@ class Mrf2Params:
     schedule: PbpSchedule = field(default_factory=lambda: PbpSchedule(
         iterations=8, sweeps=2, slice_steps=3, temperature=(0.5, 0.05), walk_sigma=(1.0, 0.05), walkers=6))
     seed: int = 0
+    blob_rays: bool = True
+    mobility: bool = False
+    k_nearest: int = 0
+
+    def __post_init__(self) -> None:
+        if self.particles < 2 or self.k_nearest < 0 or self.rounds < 1:
+            raise ValueError("particles must be ≥ 2, k_nearest ≥ 0, rounds ≥ 1")
 
 
 @dataclass(frozen=True, slots=True, eq=False)
 class Mrf2Result:
-    """Refined positions ``(D, 3)`` mm, node normals ``(D, 3)``, visibility ``(C, D)`` and energies."""
+    """Refined positions ``(D, 3)`` mm, node normals ``(D, 3)``, visibility ``(C, D)``, energies and
+    ``diagnostics`` (the optimiser and its settings: what the track records per frame)."""
 
     positions_mm: FloatArray
     normals: FloatArray
     visible: BoolArray
     energies: dict[str, float]
+    diagnostics: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -109,6 +129,7 @@ class _Setup:
     step_e: FloatArray  # (E,) θ6's target h_st: the measured relief's step along n_st (0 = flat tape)
     alpha_e: FloatArray  # (E, 3)
     local_e: FloatArray  # (E,) d_st
+    offset_e: FloatArray  # (E, 3) expected x_t − x_s: the layout vector in the local frame, length d_st
     gate_px: FloatArray  # (C, D)
     normals: FloatArray  # (D, 3)
 
@@ -170,6 +191,7 @@ def _setup(problem: FitProblem, projector: Projector, positions: FloatArray, str
     alpha = np.cross(normal_e, q)
     alpha /= np.maximum(np.linalg.norm(alpha, axis=1, keepdims=True), 1e-12)
     local = 0.5 * (stretch[e[:, 0]] + stretch[e[:, 1]]) * geo.length_mm
+    offset = q * (local / np.maximum(np.linalg.norm(q, axis=1), 1e-12))[:, None]
     prior_e = np.ones(len(e))
     step = np.zeros(len(e))
     if measured is not None:
@@ -178,7 +200,7 @@ def _setup(problem: FitProblem, projector: Projector, positions: FloatArray, str
     image_w = w.image_weight * seen.astype(float)
     np.add.at(image_w.T, e[:, 0], (w.theta5 * vis_edge * prior_e).T)
     np.add.at(image_w.T, e[:, 1], (w.theta5 * vis_edge * prior_e).T)
-    return _Setup(geo, visible, vis_edge, prior_e, image_w, normal_e, step, alpha, local, gate, normal)
+    return _Setup(geo, visible, vis_edge, prior_e, image_w, normal_e, step, alpha, local, offset, gate, normal)
 
 
 def _huber(d: FloatArray, delta: float) -> FloatArray:
@@ -332,7 +354,9 @@ def mrf2_continuous(problem: FitProblem, positions_mm: FloatArray, stretch: Floa
             s = _setup(problem, projector, x, stretch, w, image, measured)
             previous = blobs
     # the energy of the final state under the last round's association and frames
-    return Mrf2Result(x, normals, s.visible, {"mrf2": energy})
+    return Mrf2Result(x, normals, s.visible, {"mrf2": energy},
+                      {"optimiser": "levenberg_marquardt", "rounds": params.rounds,
+                       "lm_iterations": params.lm_iterations})
 
 
 # --- particle BP -------------------------------------------------------------------------------------
@@ -342,8 +366,24 @@ class _Mrf2Model:
     """MRF2 as a particle model on 3D positions."""
 
     def __init__(self, problem: FitProblem, projector: Projector, image: ImageCost, setup: _Setup,
-                 start: FloatArray, w: Mrf2Weights, k_blobs: int = 3) -> None:
+                 start: FloatArray, w: Mrf2Weights, k_blobs: int = 3, *, blob_rays: bool = True,
+                 mobility: bool = False, cloud_mm: FloatArray | None = None, k_nearest: int = 0) -> None:
         self.projector, self.image, self.s, self.w = projector, image, setup, w
+        self.blob_rays = blob_rays
+        self.cloud = np.zeros((0, 3)) if cloud_mm is None else np.asarray(cloud_mm, dtype=float).reshape(-1, 3)
+        self.k = min(int(k_nearest), len(self.cloud))
+        self.mobility = mobility
+        # directed neighbour pairs (node ← source) and the expected offset x_node − x_source
+        e = setup.geo.edges
+        self.mob_node = np.concatenate([e[:, 0], e[:, 1]])
+        self.mob_src = np.concatenate([e[:, 1], e[:, 0]])
+        self.mob_offset = np.concatenate([-setup.offset_e, setup.offset_e])
+        order = np.argsort(self.mob_node, kind="stable")
+        counts = np.bincount(self.mob_node, minlength=len(start))
+        slot = np.empty(len(order), dtype=np.int64)
+        slot[order] = np.arange(len(order)) - np.repeat(np.cumsum(counts) - counts, counts)
+        self.mob_slot = slot
+        self.mob_width = 2 * int(counts.max(initial=0)) if mobility else 0
         self.edges = setup.geo.edges
         self.n_nodes = len(start)
         self.scale = np.ones(3)
@@ -412,13 +452,33 @@ class _Mrf2Model:
             out -= 2.0 * w.theta5 * mid
         return out * s.prior_e[edge_index, None, None]
 
+    def proposal_counts(self) -> dict[str, int]:
+        """Candidates per node and iteration of each model proposal (0 = not used)."""
+        n_rays = self.rays.shape[0] * self.rays.shape[2] if self.blob_rays else 0  # cameras × blobs
+        return {"blob_rays": n_rays, "mobility": self.mob_width, "k_nearest": self.k}
+
     def proposals(self, best: FloatArray, rng: np.random.Generator) -> FloatArray:
-        # the point of each nearby blob's ray closest to the current best state
-        origin, direction = self.rays[..., 0, :], self.rays[..., 1, :]  # (C, D, k, 3)
-        t = np.sum((best[None, :, None, :] - origin) * direction, axis=-1)
-        pts = origin + t[..., None] * direction  # (C, D, k, 3)
-        pts = np.where(np.isfinite(pts), pts, best[None, :, None, :] + rng.normal(0, 0.3, pts.shape))
-        return np.moveaxis(pts, 1, 0).reshape(self.n_nodes, -1, 3)
+        out = [np.zeros((self.n_nodes, 0, 3))]
+        if self.blob_rays:
+            # the point of each nearby blob's ray closest to the current best state
+            origin, direction = self.rays[..., 0, :], self.rays[..., 1, :]  # (C, D, k, 3)
+            t = np.sum((best[None, :, None, :] - origin) * direction, axis=-1)
+            pts = origin + t[..., None] * direction  # (C, D, k, 3)
+            pts = np.where(np.isfinite(pts), pts, best[None, :, None, :] + rng.normal(0, 0.3, pts.shape))
+            out.append(np.moveaxis(pts, 1, 0).reshape(self.n_nodes, -1, 3))
+        if self.mobility:
+            # each neighbour's state as it is and moved by the expected edge vector; nodes with
+            # fewer neighbours fill their slots with jitter around their own best state
+            mob = np.repeat(best[:, None, :], self.mob_width, axis=1)
+            mob += rng.normal(0.0, 0.3, mob.shape)
+            mob[self.mob_node, 2 * self.mob_slot] = best[self.mob_src] + self.mob_offset
+            mob[self.mob_node, 2 * self.mob_slot + 1] = best[self.mob_src]
+            out.append(mob)
+        if self.k:
+            d2 = np.sum((best[:, None, :] - self.cloud[None]) ** 2, axis=-1)  # (N, F)
+            near = np.argsort(d2, axis=1)[:, : self.k]
+            out.append(self.cloud[near])
+        return np.concatenate(out, axis=1)
 
 
 def _blob_rays(problem: FitProblem, projector: Projector, blob_px: FloatArray) -> FloatArray:
@@ -445,7 +505,9 @@ def mrf2_particle_bp(problem: FitProblem, positions_mm: FloatArray, stretch: Flo
     s = _setup(problem, projector, start, stretch, w, measured=measured)
     image = build_image_cost(problem, projector, start, s.visible) if image is None else image
     s = _setup(problem, projector, start, stretch, w, image, measured)
-    model = _Mrf2Model(problem, projector, image, s, start, w)
+    cloud = problem.feasible().positions_mm if params.k_nearest else None
+    model = _Mrf2Model(problem, projector, image, s, start, w, blob_rays=params.blob_rays,
+                       mobility=params.mobility, cloud_mm=cloud, k_nearest=params.k_nearest)
     rng = np.random.default_rng(params.seed)
     n, p = len(start), params.particles
     parts = np.repeat(start[:, None, :], p, axis=1)
@@ -454,4 +516,6 @@ def mrf2_particle_bp(problem: FitProblem, positions_mm: FloatArray, stretch: Flo
     best, _ = bp.run()
     s = _setup(problem, projector, best, stretch, w, image, measured)
     energies = mrf2_energy(problem, projector, image, best, stretch, w, s)
-    return Mrf2Result(best, s.normals, s.visible, energies)
+    diagnostics = {"optimiser": "particle_bp", "particles": p, "iterations": params.schedule.iterations,
+                   "proposals": {"slice": p, "walk": params.schedule.walkers, **model.proposal_counts()}}
+    return Mrf2Result(best, s.normals, s.visible, energies, diagnostics)
