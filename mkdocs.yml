@@ -23,6 +23,7 @@ nav:
   - Edge selection: edge_selection.md
   - Model fitting: model_fitting.md
   - Tracking: tracking.md
+  - Method presets: methods.md
   - Evaluation: evaluation.md
   - Synthetic captures: synth.md
   - Comparisons: comparisons.md

@@ -28,28 +28,29 @@ from spinemocap.synth import make_capture
 from spinemocap.tracking import run_track
 
 DEVIATIONS: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("dots: centroids of whole holes (no arc fits)", ("dot_detector_options.arcs", "dot_detector_options.min_arc")),
-    ("candidates: averaging merge", ("candidate_options.merge",)),
-    ("candidates: no shared-blob resolution", ("candidate_options.resolve_shared_blobs",)),
-    ("candidates: no unseen-point pruning", ("candidate_options.prune_unseen",)),
-    ("LP: decreasing-n_e loop", ("edge_options.edge_count",)),
-    ("LP: objective c_e = 1/|Ω_e| only", ("edge_options.objective", "edge_options.support_weight",
+    ("dot detector (arc fits / whole-hole centroids)", ("dot_detector_options.arcs", "dot_detector_options.min_arc")),
+    ("merge (re-triangulate / average)", ("candidate_options.merge",)),
+    ("shared-blob resolution (on / off)", ("candidate_options.resolve_shared_blobs",)),
+    ("unseen-point pruning (on / off)", ("candidate_options.prune_unseen",)),
+    ("edge count (one solve / decreasing-n_e loop)", ("edge_options.edge_count",)),
+    ("LP objective (support / c_e only)", ("edge_options.objective", "edge_options.support_weight",
                                          "edge_options.point_cost", "edge_options.cost_weight")),
-    ("LP: neighbour bounds unrelaxed", ("edge_options.lower_bound_relax",)),
-    ("LP: n_e by the paper's formula", ("edge_options.n_e_formula",)),
-    ("template: plain (no row-offset search)", ("mrf_options.template.search",)),
-    ("MRF1: cloud F only", ("mrf_options.supplement_cloud",)),
-    ("MRF: particle BP, paper's proposals", ("mrf", "mrf_options.mrf1.k_nearest", "mrf_options.mrf1.schedule",
+    ("neighbour lower bound (relaxed by 2 / unrelaxed)", ("edge_options.lower_bound_relax",)),
+    ("n_e (layout graph, 65 / paper's formula, 61)", ("edge_options.n_e_formula",)),
+    ("template (row-offset search / plain laying)", ("mrf_options.template.search",)),
+    ("MRF1 cloud (F + left-out candidates / F)", ("mrf_options.supplement_cloud",)),
+    ("MRF optimiser (Levenberg–Marquardt / particle BP)", ("mrf", "mrf_options.mrf1.k_nearest", "mrf_options.mrf1.schedule",
                                             "mrf_options.mrf2.blob_rays", "mrf_options.mrf2.mobility",
                                             "mrf_options.mrf2.k_nearest", "mrf_options.mrf2.schedule")),
-    ("MRF1: no Θ_d", ("mrf_options.mrf1.weights.theta_stretch",)),
-    ("MRF1: no Θ_h", ("mrf_options.mrf1.weights.theta_hand",)),
-    ("MRF2: no blob term θ_b", ("mrf_options.mrf2.weights.blob_weight", "mrf_options.mrf2.weights.blob_score_power")),
-    ("MRF2: no measured dots", ("mrf_options.mrf2.weights.measured_residual_ratio",
+    ("Θ_d, stretch smoothness (on / off)", ("mrf_options.mrf1.weights.theta_stretch",)),
+    ("Θ_h, handedness (on / off)", ("mrf_options.mrf1.weights.theta_hand",)),
+    ("θ_b, blob term (on / off)", ("mrf_options.mrf2.weights.blob_weight", "mrf_options.mrf2.weights.blob_score_power")),
+    ("measured dots (on / off)", ("mrf_options.mrf2.weights.measured_residual_ratio",
                                 "mrf_options.mrf2.weights.relief_window_mm")),
-    ("per frame (no warm start, no gap filling)", ("temporal", "mrf_options.template.warm_start")),
+    ("temporal mode (warm start, gap filling / per frame)", ("temporal", "mrf_options.template.warm_start")),
 )
-"""Each deviation of ``default`` from ``paper``: a name and the option paths it covers (docs/methods.md)."""
+"""Each deviation of ``default`` from ``paper``: a name, "(default's choice / paper's choice)", and the
+option paths it covers (docs/methods.md)."""
 
 
 def get(values: dict[str, Any], path: str) -> Any:
@@ -94,7 +95,7 @@ def table(rows: list[dict[str, Any]], first: str) -> str:
     lines = [f"| {first} | mean mm | median | p95 | complete | labels | failed | s/frame | LP solves/frame |",
              "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
-        lines.append(f"| {r['label']} | {f(r['mean_mm'])} | {f(r['median_mm'])} | {f(r['p95_mm'])} | "
+        lines.append(f"| {r['label'].replace('|', '/')} | {f(r['mean_mm'])} | {f(r['median_mm'])} | {f(r['p95_mm'])} | "
                      f"{f(r['completeness'], 3)} | {f(r['labels'], 3)} | {r['failed']} | {f(r['s_per_frame'])} | "
                      f"{f(r['lp_solves_per_frame'], 1)} |")
     return "\n".join(lines)
@@ -148,9 +149,9 @@ def main() -> None:
     rows_a = [{**r["default_with_paper_choice"], "label": r["deviation"]} for r in ablation]
     rows_b = [{**r["paper_with_default_choice"], "label": r["deviation"]} for r in ablation]
     print("\n`default` with one deviation undone (the paper's choice):\n")
-    print(table(rows_a, "paper's choice in default"))
+    print(table(rows_a, "deviation, set to the paper's choice in `default`"))
     print("\n`paper` with one deviation made (the default's choice):\n")
-    print(table(rows_b, "default's choice in paper"))
+    print(table(rows_b, "deviation, set to the default's choice in `paper`"))
 
 
 if __name__ == "__main__":

@@ -191,3 +191,23 @@ def test_blob_order_does_not_change_the_dots_found(seed: int) -> None:
         found.append(set(label[real].tolist()))
         assert 1000 * np.linalg.norm(points.positions_m[real] - POSE.positions_m[label[real]], axis=1).max() < 2.0
     assert found[0] == found[1]
+
+
+def test_averaging_merge_keeps_every_real_dot_at_the_mean_of_its_pairs() -> None:
+    """``merge="average"`` (the paper's ``(p1 + p2)/2``): every dot seen twice still becomes one
+    accurate point, under the same ``th1`` test, and positions differ from re-triangulation."""
+    obs = _observe(noise_px=0.3)
+    average = triangulate_candidates(RIG, obs.detections, CandidateParams(merge="average"))
+    retri = triangulate_candidates(RIG, obs.detections)
+    dots_a, dots_r = point_dot_ids(average, obs.truth_ids), point_dot_ids(retri, obs.truth_ids)
+    assert sorted(dots_a[dots_a >= 0].tolist()) == sorted(dots_r[dots_r >= 0].tolist())
+    real = dots_a >= 0
+    err_mm = 1000 * np.linalg.norm(average.positions_m[real] - POSE.positions_m[dots_a[real]], axis=1)
+    assert err_mm.max() < 1.5
+    assert np.all(average.reproj_px < CandidateParams().th1_px)
+    common = sorted(set(dots_a[real].tolist()) & set(dots_r[dots_r >= 0].tolist()))
+    pa = {d: average.positions_m[np.flatnonzero(dots_a == d)[0]] for d in common}
+    pr = {d: retri.positions_m[np.flatnonzero(dots_r == d)[0]] for d in common}
+    assert max(np.linalg.norm(pa[d] - pr[d]) for d in common) > 1e-6  # a different estimator
+    with pytest.raises(ValueError, match="merge"):
+        CandidateParams(merge="median")  # type: ignore[arg-type]

@@ -134,7 +134,8 @@ def test_docs_list_every_paper_deviation() -> None:
     differing = [k for k in p if k in d and p[k] != d[k]]
     assert len(differing) > 10
     for key in differing:
-        assert f"`{key.split('.')[-1]}`" in text, key
+        leaf = key.split(".")[-1]
+        assert f"`{leaf}`" in text or f"`{leaf} = " in text, key
 
 
 @pytest.mark.slow
@@ -170,6 +171,11 @@ def test_track_method_paper_end_to_end(render_capture, tmp_path: Path, capsys: p
             proposals = fit[stage]["proposals"]
             assert proposals["mobility"] > 0 and proposals["k_nearest"] > 0 and proposals["walk"] == 0, stage
         assert fit["mrf2"]["proposals"]["blob_rays"] == 0
-    # the loop really decreased n_e somewhere: it is the equality loop, not one capped solve
-    assert any(r.diagnostics["lp_solves"] > 1 for r in track.meta.frames) or all(
-        r.diagnostics["n_e_used"] == 61 for r in track.meta.frames)
+    # the equality loop, not one capped solve: under occlusion n_e = 61 is infeasible, so the loop
+    # solved again with n − 1, n − 2, … (from n = min(n_e, candidate edges)) and settled on the
+    # first feasible count
+    looped = [r.diagnostics for r in track.meta.frames if r.diagnostics["lp_solves"] > 1]
+    assert looped
+    for d in looped:
+        assert d["n_e_used"] == min(61, d["n_candidate_edges"]) - d["lp_solves"] + 1 == d["n_selected_edges"]
+    assert run(["evaluate", str(out), str(info.session_dir)]) == 0

@@ -193,3 +193,42 @@ def test_a_lone_end_row_dropped_by_the_edge_selection_is_recovered(registry: Reg
         e = errors_mm(fit.positions_m * 1000, sim.truth_m)
         assert e[list(lone)].max() < 1.5  # a coarse rig: ≈ 2.5 mm per pixel at the tape
         assert np.all(fit.status[list(lone)] == DotStatus.MEASURED)
+
+
+def test_mrf2_particle_bp_with_the_papers_proposals() -> None:
+    """MRF2's particle BP with the paper's particle set (slice sampling ∪ mobility ∪ k nearest points
+    of F, no blob rays, no random walk): the proposals are what they say, and the fit is good."""
+    from spinemocap.stages.fit.image_cost import build_image_cost
+    from spinemocap.stages.fit.mrf2 import Mrf2Params, _Mrf2Model, _setup, mrf2_particle_bp
+
+    proj = Projector.of(RIG)
+    sim = sims(SimScenario(n_balls=2), 1, 4)[0]
+    problem = sim.problem
+    init = initialise_template(problem, projector=proj)
+    assert init is not None
+    r1 = mrf1_continuous(problem.feasible().positions_mm, init, LAYOUT)
+    schedule = PbpSchedule(iterations=4, sweeps=2, slice_steps=3, temperature=(0.5, 0.05),
+                           walk_sigma=(1.0, 0.05), walkers=0)
+    params = Mrf2Params(particles=8, schedule=schedule, blob_rays=False, mobility=True, k_nearest=3)
+    # the model's proposals: a neighbour moved by its expected edge vector lands on the node's own
+    # position when the fit is exact; the k nearest points are points of F
+    truth = sim.truth_m * 1000.0
+    stretch = np.ones(LAYOUT.n_dots)
+    s = _setup(problem, proj, truth, stretch, params.weights)
+    image = build_image_cost(problem, proj, truth, s.visible)
+    cloud = problem.feasible().positions_mm
+    model = _Mrf2Model(problem, proj, image, s, truth, params.weights, blob_rays=False, mobility=True,
+                       cloud_mm=cloud, k_nearest=3)
+    out = model.proposals(truth, np.random.default_rng(0))
+    assert out.shape[1] == model.mob_width + 3 and model.proposal_counts()["blob_rays"] == 0
+    moved = out[model.mob_node, 2 * model.mob_slot]
+    assert np.median(np.linalg.norm(moved - truth[model.mob_node], axis=1)) < 3.0  # layout vs bent back
+    np.testing.assert_array_equal(out[model.mob_node, 2 * model.mob_slot + 1], truth[model.mob_src])
+    near = out[:, model.mob_width:]
+    assert np.all(np.min(np.linalg.norm(near[:, :, None] - cloud[None, None], axis=-1), axis=-1) < 1e-9)
+    r2 = mrf2_particle_bp(problem, r1.positions_mm, r1.stretch, params, projector=proj)
+    assert r2.diagnostics["optimiser"] == "particle_bp"
+    assert r2.diagnostics["proposals"] == {"slice": 8, "walk": 0, "blob_rays": 0, "mobility": model.mob_width,
+                                           "k_nearest": 3}
+    assert labels_correct(r2.positions_mm, sim.truth_m)
+    assert errors_mm(r2.positions_mm, sim.truth_m)[sim.views >= 2].mean() < 1.0
