@@ -145,7 +145,8 @@ def track(session: str | Path, output: str | Path | None = None, *, config: str 
     progress : called with a :class:`Progress` as frames finish.
     restart : discard a partial run instead of resuming it.
     **options : any :class:`~spinemocap.config.TrackConfig` field, e.g. ``mrf="pbp"``,
-        ``cameras=["cam0", "cam1"]``, ``frames={"start": 0, "stop": 100}``, ``temporal=False``.
+        ``cameras=["cam0", "cam1"]``, ``frames={"start": 0, "stop": 100}``, ``temporal=False``,
+        ``method="paper"`` (a method preset: docs/methods.md).
     """
     from spinemocap.config import read_config_file, resolve_config
     from spinemocap.tracking import run_track

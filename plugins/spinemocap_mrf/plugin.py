@@ -24,7 +24,8 @@ def spinemocap_mrf_variants() -> list[MrfPlugin]:
             name="pbp",
             factory=_make_pbp,
             description="reference: template search, MRF1 + MRF2 by particle max-product belief propagation "
-                        "(slice sampling, mobility, k nearest points); robust, slow",
+                        "(MRF1: slice sampling, mobility, k nearest points; MRF2: slice sampling, blob rays, "
+                        "and mobility / k nearest points as options, on in --method paper); robust, slow",
         ),
         MrfPlugin(
             name="fast",

@@ -3,8 +3,10 @@
 Both run the core fit (:func:`spinemocap.api.fit_tape`: template with the row-offset search,
 MRF1, MRF2, sanity checks, labels) on the same energies; they differ only in the optimisers:
 
-* ``pbp`` — MRF1 and MRF2 by max-product particle belief propagation (slice sampling, mobility
-  and k-nearest-point proposals); robust to a start that is off by a dot, slow (≈ 0.1–0.5 s);
+* ``pbp`` — MRF1 and MRF2 by max-product particle belief propagation (MRF1: slice sampling,
+  mobility and k-nearest-point proposals; MRF2: slice sampling and blob rays, with mobility and
+  k-nearest points as ``mrf2`` options — the ``paper`` method turns them on); robust to a start
+  that is off by a dot, slow (≈ 0.1–0.5 s);
 * ``fast`` — MRF1 and MRF2 by Levenberg–Marquardt with robust nearest-point / nearest-blob
   assignment; needs a correct start (which the row-offset search provides), a few ms per stage,
   and warm-starts from the previous frame in temporal mode (rigid ICP of the previous fit).
