@@ -6,7 +6,10 @@ Inside the mask's bounding box (full resolution):
    it); Otsu's threshold on the distance to ``T`` splits off the hole pixels, ``S`` = their median
    colour (skin seen through the holes). Every pixel gets a *coverage*
    ``α = (x − T)·(S − T)/|S − T|²`` — 0 on tape, 1 on skin, the skin fraction on edge pixels
-   (linear in the mixture, so blur and anti-aliasing keep the centroid).
+   (linear in the mixture, so blur and anti-aliasing keep the centroid). A patterned tape (what
+   splits off is as far from the skin around the tape as the tape is: its stripes) takes the
+   holes as the pixels near that skin and several tape colours (k-means); each pixel's coverage
+   is then on the segment from its nearest tape colour to ``S`` (docs/detection.md).
 2. **Blobs.** 4-connected components of ``α > threshold`` inside the mask eroded by 1 px.
 3. **Local colours.** Each blob gets a window (the blob dilated by ``window_px``, inside the mask):
    ``T_b`` = mean colour of its ring (window minus the blob dilated by 1 px), ``S_b`` = mean colour

@@ -68,12 +68,15 @@ class CandidateParams:
         blob exclusion could keep only one of them.
     prune_dominated : bool
         Then, drop every point each of whose blobs is also used by a better point: one
-        with more views or, with as many, a smaller reprojection error (default True). Wrong cross-camera pairings (ghosts) of blobs that a
-        better-supported point explains are the bulk of the candidates on a rig whose epipolar
-        lines run along the tape's rows; see docs/edge_selection.md for the measured effect.
+        with more views or, with as many, a smaller reprojection error (default True; with only
+        two cameras seeing blobs, views alone: :func:`dominated`). Wrong cross-camera pairings
+        (ghosts) of blobs that a better-supported point explains are the bulk of the candidates on
+        a rig whose epipolar lines run along the tape's rows; see docs/edge_selection.md for the
+        measured effect.
     prune_unseen : bool
         Drop every point that at least as many cameras should have seen, but did not, as did see
-        it (default True). A camera *should see* a point when the point lies in front of it, projects
+        it (default False: relief hides real holes, wholly or in part, from cameras that face
+        them, and the rule dropped real two-view dots; docs/edge_selection.md). A camera *should see* a point when the point lies in front of it, projects
         inside its image (and inside its tape mask, where the detections carry masks), and faces
         it within ``visibility_angle_deg``; it *did not* when none of its blobs lies within
         ``2 · th1_px`` of the projection.
