@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial import cKDTree
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -200,9 +201,12 @@ def find_arc_holes(alpha: NDArray[np.float32], colours: NDArray[np.float32], tap
     order = np.argsort(-strength, kind="stable")
     cand = np.stack([px, py], axis=1)[order].astype(np.float64)
     keep: list[int] = []  # plateaus give several maxima: keep the strongest within 2 px
+    near = cKDTree(cand).query_ball_point(cand, r=2.0)  # greedy, strongest first: O(n log n)
+    taken = np.zeros(len(cand), dtype=bool)
     for i in range(len(cand)):
-        if all(np.sum((cand[i] - cand[j]) ** 2) > 4.0 for j in keep):
+        if not taken[i]:
             keep.append(i)
+            taken[near[i]] = True
     centres = cand[keep]  # (Q, 2)
     q = len(centres)
     shape_idx = np.argmin(np.sum((centres[:, None] - ref_centres[None]) ** 2, axis=2), axis=1)
