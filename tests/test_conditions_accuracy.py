@@ -7,13 +7,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from spinemocap_detectors.dots import CentroidDotDetector
 
 from spinemocap.api import evaluate, track
 from spinemocap.io.ground_truth import load_ground_truth
 from spinemocap.io.session import open_session
 from spinemocap.stages.candidates import dominated
 from spinemocap.synth import make_capture
-from spinemocap_detectors.dots import CentroidDotDetector
 
 pytestmark = pytest.mark.render
 
