@@ -102,7 +102,7 @@ def test_layers_merge_table_by_table_and_plugin_options_follow_their_plugin() ->
 
 
 def test_unknown_method_is_one_clear_error() -> None:
-    with pytest.raises(ConfigError, match="unknown method 'nope'.*default, paper"):
+    with pytest.raises(ConfigError, match=r"unknown method 'nope'.*default, paper"):
         resolve_config({}, {"method": "nope"})
 
 
