@@ -76,10 +76,11 @@ class CandidateParams:
     prune_unseen : bool
         Drop every point that at least as many cameras should have seen, but did not, as did see
         it (default False: relief hides real holes, wholly or in part, from cameras that face
-        them, and the rule dropped real two-view dots; docs/edge_selection.md). A camera *should see* a point when the point lies in front of it, projects
-        inside its image (and inside its tape mask, where the detections carry masks), and faces
-        it within ``visibility_angle_deg``; it *did not* when none of its blobs lies within
-        ``2 · th1_px`` of the projection.
+        them, and the rule dropped real two-view dots; docs/edge_selection.md). A camera *should
+        see* a point when the point lies in front of it, projects inside its image (and inside
+        its tape mask, where the detections carry masks), and faces it within
+        ``visibility_angle_deg``; it *did not* when none of its blobs lies within ``2 · th1_px``
+        of the projection.
     visibility_angle_deg : float
         Largest angle between a point's normal and its direction to a camera for that camera to be
         expected to see it (default 60).
@@ -307,7 +308,7 @@ def triangulate_candidates(rig: Rig, detections: FrameDetections,
     if params.prune_unseen and len(positions):
         unseen = frame.missing_views(positions, blob_ids, normals, detections.masks,
                                      np.cos(np.deg2rad(params.visibility_angle_deg)), 2.0 * params.th1_px)
-        keep = ~(_conflicting(blob_ids, unseen >= np.sum(blob_ids >= 0, axis=1)))
+        keep = unseen < np.sum(blob_ids >= 0, axis=1)
         positions, blob_ids, err, normals = positions[keep], blob_ids[keep], err[keep], normals[keep]
         diag["n_unseen"] = int(np.sum(~keep))
     return finish(CandidatePoints(positions, blob_ids.astype(np.int32), normals, err))
@@ -579,25 +580,6 @@ def dominated(blob_ids: IntArray, reproj_px: FloatArray, *, by_error: bool = Tru
         better = (most[blob] > views[seen]) | (by_error & (reproj_px[seen] > least[blob]))
         out[seen] &= better
     return out & (views > 0)
-
-
-def _conflicting(blob_ids: IntArray, suspect: NDArray[np.bool_]) -> NDArray[np.bool_]:
-    """The ``suspect`` points that share a blob with a point that is not suspect, (P,).
-
-    A blob shows one dot: when a suspect point (one that cameras should have seen but did not)
-    competes for a blob with an unsuspected point, the latter explains it. A suspect point that
-    no unsuspected point competes with stays — a hole that relief or a partial cover hides from
-    a camera that faces it is still a hole, and the program's blob exclusion decides the rest.
-    """
-    out = np.zeros(len(blob_ids), dtype=bool)
-    if not suspect.any():
-        return out
-    for c in range(blob_ids.shape[1]):
-        blob = blob_ids[:, c]
-        claimed = np.zeros(int(blob.max()) + 2, dtype=bool)
-        claimed[blob[(blob >= 0) & ~suspect]] = True
-        out |= suspect & (blob >= 0) & claimed[np.maximum(blob, 0)] & (blob >= 0)
-    return out
 
 
 def _normals(centres_m: FloatArray, positions: FloatArray, blob_ids: IntArray) -> FloatArray:
