@@ -75,8 +75,9 @@ class Mrf2Params:
     rounds : association/frame rounds (continuous; stops early when the association is stable;
         rounds after the first run half the LM iterations and re-measure the dots from the
         refined positions). Default 2: where MRF1 leaves dots outside their blobs' gate — the ends
-        of a strongly bent tape (70° forward bend: 2.13 → 0.65 mm mean, max 8.8 → 3.9 mm; golf
-        swing 1.30 → 0.52 mm, conditions benchmark) — the second round associates them.
+        of a strongly bent tape — the second round associates them (with the measurement's wider
+        gate, :func:`measure`: 70° forward bend 2.13 → 0.60 mm mean, max 8.8 → 1.0 mm; golf swing
+        1.30 → 0.51 mm; conditions benchmark, 5 frames).
     lm_iterations : LM iterations per round. Default 4.
     particles : particles per node (particle BP). Default 12.
     schedule : particle BP schedule. Default 8 iterations, 3 slice steps, walk 1.0 → 0.05 mm.
