@@ -372,6 +372,8 @@ def _coverage(colours: FloatArray, tapes: FloatArray, skin: FloatArray) -> Float
     for t in tapes:
         axis = skin - t
         a = np.sum((colours - t) * axis, axis=1) / np.maximum(np.sum(axis * axis, axis=1), 1.0)
+        if len(tapes) == 1:  # one tape colour: no segment to choose (the detector's hot path)
+            return a
         d = np.linalg.norm(colours - t - np.clip(a, 0.0, 1.0)[:, None] * axis, axis=1)
         pick = d < best_d
         best[pick], best_d[pick] = a[pick], d[pick]

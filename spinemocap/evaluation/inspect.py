@@ -42,6 +42,17 @@ def _savefig(fig: object, path: Path) -> None:
     write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))  # type: ignore[attr-defined]
 
 
+def _finish_plot(fig: object, name: str, out_dir: Path) -> Plot:
+    """Lay out, write ``out_dir/<name>.png`` atomically and close ``fig``; its :class:`Plot`."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()  # type: ignore[attr-defined]
+    path = out_dir / f"{name}.png"
+    _savefig(fig, path)
+    plt.close(fig)  # type: ignore[arg-type]
+    return Plot(name, path)
+
+
 def _frame_medians(values: np.ndarray, keep: np.ndarray) -> np.ndarray:
     """Per row, the median of ``values`` where ``keep`` and finite; NaN for a row without any (no warning)."""
     out = np.full(len(values), np.nan)
@@ -76,10 +87,7 @@ def write_plots(track: Track, out_dir: Path) -> list[Plot]:
         axes[-1].set_xlabel(time_label)
         axes[-1].set_xlim(*xlim)
         fig.suptitle(f"dot trajectories ({layout.n_dots} dots)")
-        fig.tight_layout()
-        plots.append(Plot("trajectories", out_dir / "trajectories.png"))
-        _savefig(fig, out_dir / "trajectories.png")
-        plt.close(fig)
+        plots.append(_finish_plot(fig, "trajectories", out_dir))
     else:
         plots.append(Plot("trajectories", None, "no dot has a position in any frame: nothing to plot"))
 
@@ -93,10 +101,7 @@ def write_plots(track: Track, out_dir: Path) -> list[Plot]:
         ax.set_xlabel(time_label)
         ax.set_ylabel("median residual (px)")
         ax.set_title("reprojection residual of measured dots, median per frame", fontsize=9)
-        fig.tight_layout()
-        plots.append(Plot("residuals", out_dir / "residuals.png"))
-        _savefig(fig, out_dir / "residuals.png")
-        plt.close(fig)
+        plots.append(_finish_plot(fig, "residuals", out_dir))
     else:
         plots.append(Plot("residuals", None, "no measured dot in any frame: no residuals to plot"))
 
@@ -112,10 +117,7 @@ def write_plots(track: Track, out_dir: Path) -> list[Plot]:
     ax.set_ylabel("dots")
     # above the axes, never over the bars
     ax.legend(fontsize=7, ncol=len(STATUS_STYLES), loc="lower center", bbox_to_anchor=(0.5, 1.0), frameon=False)
-    fig.tight_layout()
-    plots.append(Plot("status", out_dir / "status.png"))
-    _savefig(fig, out_dir / "status.png")
-    plt.close(fig)
+    plots.append(_finish_plot(fig, "status", out_dir))
     return plots
 
 

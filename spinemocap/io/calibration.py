@@ -98,17 +98,22 @@ def calibration_warnings(path: str | Path) -> list[str]:
     return []
 
 
-def _stated_error_px(path: Path) -> float | None:
-    """The ``[metadata] error`` of a TOML calibration (Anipose and ``calibrate board`` write it), if any."""
+def _toml_metadata(path: Path) -> dict[str, object]:
+    """The ``[metadata]`` table of a TOML calibration; empty for other files, unreadable ones or none."""
     import tomllib
 
     if path.suffix.lower() != ".toml":
-        return None
+        return {}
     try:
         metadata = tomllib.loads(path.read_text(encoding="utf-8")).get("metadata", {})
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
-        return None
-    value = metadata.get("error") if isinstance(metadata, dict) else None
+        return {}
+    return metadata if isinstance(metadata, dict) else {}
+
+
+def _stated_error_px(path: Path) -> float | None:
+    """The ``[metadata] error`` of a TOML calibration (Anipose and ``calibrate board`` write it), if any."""
+    value = _toml_metadata(path).get("error")
     if isinstance(value, (int, float)) and not isinstance(value, bool) and value == value:
         return float(value)
     return None
@@ -148,17 +153,10 @@ def check_plausible(rig: Rig, *, path: Path) -> None:
 
 def calibration_rate_hz(path: str | Path) -> float | None:
     """The frame rate stated in a TOML calibration's ``[metadata]`` (``fps`` or ``rate_hz``), if any."""
-    import tomllib
-
     path = Path(path)
-    if path.suffix.lower() != ".toml":
-        return None
-    try:
-        metadata = tomllib.loads(path.read_text(encoding="utf-8")).get("metadata", {})
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
-        return None
+    metadata = _toml_metadata(path)
     for key in ("fps", "rate_hz", "framerate"):
-        value = metadata.get(key) if isinstance(metadata, dict) else None
+        value = metadata.get(key)
         if value is None:
             continue
         if isinstance(value, (int, float)) and not isinstance(value, bool) and 0 < value <= 1e6:
