@@ -77,6 +77,30 @@ class FilterConfig(BaseModel):
     order: int = Field(4, ge=2, le=8, multiple_of=2, description="order of the combined zero-lag filter (even)")
 
 
+class SpeedConfig(BaseModel):
+    """Shortcuts and overlaps that make tracking faster (docs/tracking.md#speed).
+
+    ``roi`` and ``skip_lp`` use the previous frame, so they run in temporal mode only; the ``paper``
+    method turns them off. ``grey_on_demand`` and ``reader_thread`` change no result.
+    """
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    roi: bool = Field(True, description="detect each camera's tape inside the region predicted from the "
+                      "previous frames (full image on a miss, at chunk starts and every roi_refresh_frames)")
+    roi_margin: float = Field(0.35, ge=0.0, le=10.0, description="the predicted region: the previous tape box "
+                              "moved by its last motion and grown by this share of its size on each side")
+    roi_margin_px: int = Field(48, ge=0, le=10_000, description="… and by at least this many pixels")
+    roi_refresh_frames: int = Field(25, ge=1, le=100_000, description="a full-image detection every this many "
+                                    "frames (a second piece of tape, or one that came back, is found)")
+    skip_lp: bool = Field(True, description="when the previous frame's labelled dots, moved by their last "
+                          "motion, explain the new candidate points, select the edges from them without the LP")
+    skip_lp_recheck_frames: int = Field(10, ge=1, le=100_000,
+                                        description="the LP runs at least every this many frames")
+    grey_on_demand: bool = Field(True, description="convert to grey only the crops the fit reads")
+    reader_thread: bool = Field(True, description="decode the next frame-set in a thread while this one is "
+                                "tracked")
+
+
 class TrackConfig(BaseModel):
     """Every option of ``spinemocap track``."""
 
@@ -116,6 +140,7 @@ class TrackConfig(BaseModel):
                               description="frames per work unit; warm starts restart at chunk boundaries")
     max_gap_frames: int = Field(10, ge=0, description="fill gaps up to this many frames (temporal mode)")
     filter: FilterConfig | None = None
+    speed: SpeedConfig = Field(default_factory=SpeedConfig)
     jobs: int = Field(1, ge=1, le=512)
     executor: Literal["local", "dask"] = "local"
     scheduler: str | None = Field(None, description="Dask scheduler address for executor = dask")

@@ -14,7 +14,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-import cv2
 import numpy as np
 from numpy.typing import NDArray
 
@@ -24,6 +23,9 @@ from spinemocap.geometry import Rig
 from spinemocap.io.session import Session
 from spinemocap.layout import TapeLayout
 from spinemocap.plugin.protocols import DotDetector, LpSolver, MrfVariant, TapeDetector
+from spinemocap.stages.grey import GreyOnDemand, grey_image
+from spinemocap.stages.roi import RegionParams, RegionPredictor, detect_frame_in_regions
+from spinemocap.stages.skip_lp import SkipParams, predict_positions, select_from_previous
 from spinemocap.types import DotStatus, TapeFit
 
 Image = NDArray[np.uint8]
@@ -54,6 +56,31 @@ class Implementations:
     mrf: MrfVariant
 
 
+@dataclass(slots=True)
+class ChunkMemory:
+    """What the frames of a chunk pass on in temporal mode (docs/tracking.md#speed): the predicted
+    tape regions, the last two fits of consecutive frames and the frames since the LP last ran."""
+
+    regions: RegionPredictor | None = None
+    fits: list[tuple[int, TapeFit]] = field(default_factory=list)
+    frames_since_lp: int = 0
+
+    def remember(self, frame: int, fit: TapeFit | None) -> None:
+        if fit is None or not fit.ok:
+            self.fits.clear()
+            if self.regions is not None:
+                self.regions.reset()  # a failed frame: search the whole images next
+            return
+        self.fits = [*self.fits[-1:], (frame, fit)]
+
+    def predicted(self, frame: int, skip: SkipParams) -> NDArray[np.float64] | None:
+        """Where the dots are expected in ``frame`` (constant velocity), or None: run the LP."""
+        if not self.fits or self.fits[-1][0] != frame - 1 or self.frames_since_lp >= skip.recheck_frames - 1:
+            return None
+        before = self.fits[0][1].positions_m if len(self.fits) == 2 and self.fits[0][0] == frame - 2 else None
+        return predict_positions(self.fits[-1][1].positions_m, before)
+
+
 def _params(cls: type, options: dict[str, Any], what: str) -> Any:
     try:
         return cls(**options)
@@ -78,8 +105,29 @@ class FramePipeline:
         self.candidate_params = _params(CandidateParams, config.candidate_options, "candidate_options")
         edge_options = {**config.edge_options, **config.solver_options}
         self.edge_params = _params(EdgeParams, edge_options, "edge_options/solver_options")
+        speed = config.speed
+        self.region_params = RegionParams(margin=speed.roi_margin, margin_px=speed.roi_margin_px,
+                                          refresh_frames=speed.roi_refresh_frames) if speed.roi else None
+        self.skip_params = SkipParams(recheck_frames=speed.skip_lp_recheck_frames) if speed.skip_lp else None
 
-    def run(self, frame: int, images: Sequence[Image], previous: TapeFit | None = None) -> FrameResult:
+    def new_memory(self) -> ChunkMemory | None:
+        """What the frames of one chunk pass on to the next (temporal mode), None in per-frame mode."""
+        if not self.config.temporal:
+            return None
+        regions = None if self.region_params is None else RegionPredictor(len(self.rig), self.region_params)
+        return ChunkMemory(regions=regions)
+
+    def run(self, frame: int, images: Sequence[Image], previous: TapeFit | None = None,
+            memory: ChunkMemory | None = None) -> FrameResult:
+        """Track one frame; ``previous`` warm-starts the fit, ``memory`` (:meth:`new_memory`) enables
+        the temporal shortcuts of ``config.speed`` and is updated."""
+        result = self._run(frame, images, previous, memory)
+        if memory is not None:
+            memory.remember(frame, result.fit)
+        return result
+
+    def _run(self, frame: int, images: Sequence[Image], previous: TapeFit | None,
+             memory: ChunkMemory | None) -> FrameResult:
         from spinemocap.stages.candidates import triangulate_candidates
         from spinemocap.stages.detect import detect_frame
         from spinemocap.stages.edges import select_edges
@@ -87,29 +135,45 @@ class FramePipeline:
 
         timings: dict[str, float] = {}
         t0 = time.perf_counter()
-        detections = detect_frame(images, self.tape_detector, self.dot_detector, keep_masks=True)
+        diagnostics: dict[str, Any] = {}
+        if memory is not None and memory.regions is not None:
+            detections, in_region = detect_frame_in_regions(images, self.tape_detector, self.dot_detector,
+                                                            memory.regions)
+            diagnostics["roi_cameras"] = int(sum(in_region))
+        else:
+            detections = detect_frame(images, self.tape_detector, self.dot_detector, keep_masks=True)
         t1 = time.perf_counter()
         timings["detect"] = t1 - t0
         n_blobs = [len(d) for d in detections.dots]
-        diagnostics: dict[str, Any] = {"blobs": n_blobs}
+        diagnostics["blobs"] = n_blobs
         if sum(1 for n in n_blobs if n > 0) < 2:
             return FrameResult(frame, None, "no tape: fewer than two cameras found holes", diagnostics, timings)
         points = triangulate_candidates(self.rig, detections, self.candidate_params)
         t2 = time.perf_counter()
         timings["candidates"] = t2 - t1
-        selection = select_edges(points, self.layout, self.solver, self.edge_params)
+        selection = None
+        predicted = None if memory is None or self.skip_params is None else memory.predicted(frame, self.skip_params)
+        if predicted is not None:
+            selection = select_from_previous(points, self.layout, predicted, self.edge_params, self.skip_params)
+        if selection is None:
+            selection = select_edges(points, self.layout, self.solver, self.edge_params)
+            if memory is not None:
+                memory.frames_since_lp = 0
+        elif memory is not None:
+            memory.frames_since_lp += 1
         t3 = time.perf_counter()
         timings["edges"] = t3 - t2
         diagnostics.update({k: _plain(v) for k, v in selection.diagnostics.items()})
         if not selection.selected.any():
             status = "not_run" if selection.lp_status is None else selection.lp_status.value
             return FrameResult(frame, None, f"no tape edges selected (LP: {status})", diagnostics, timings)
-        gray = tuple(_gray(im) for im in images)
+        gray = tuple(GreyOnDemand(im) if self.config.speed.grey_on_demand else _gray(im) for im in images)
         t_gray = time.perf_counter()
         timings["grey"] = t_gray - t3
         t3 = t_gray
         problem = FitProblem(layout=self.layout, rig=self.rig, selection=selection, detections=detections,
-                             images_gray=gray, masks=detections.masks, up_axis=self.config.up_axis)
+                             images_gray=gray, masks=detections.masks,  # type: ignore[arg-type]
+                             up_axis=self.config.up_axis)
         fit = self.mrf.fit(problem, previous=previous)
         t4 = time.perf_counter()
         timings["fit"] = t4 - t3
@@ -185,7 +249,7 @@ def camera_residuals_record(fit: TapeFit) -> dict[str, list[Any]]:
 
 def _gray(image: Image) -> NDArray[np.float32]:
     """RGB uint8 → grey float32 in [0, 1] (ITU-R 601 weights, as OpenCV; ~10× faster than numpy)."""
-    return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32) * np.float32(1.0 / 255.0)
+    return grey_image(image)
 
 
 def _plain(value: Any) -> Any:
@@ -224,6 +288,7 @@ def residual_mm_of(fit: TapeFit, rig: Rig) -> NDArray[np.float64]:
 def track_chunk(session_path: str, config: TrackConfig, frames: Sequence[int], pipeline: FramePipeline,
                 on_frame: Callable[[FrameResult], None] | None = None) -> ChunkResult:
     """Track ``frames`` (contiguous work unit) of a session; warm-started within the chunk if temporal."""
+    from spinemocap.io.prefetch import prefetch
     from spinemocap.io.session import FrameReadError, open_session_for
 
     with open_session_for(session_path, config) as session:
@@ -236,12 +301,16 @@ def track_chunk(session_path: str, config: TrackConfig, frames: Sequence[int], p
         residual_mm = np.full((t, n_dots), np.nan)
         records: list[dict[str, Any]] = []
         previous: TapeFit | None = None
-        for row, (index, images) in enumerate(session.iter_frames(list(frames))):
+        memory = pipeline.new_memory()
+        reading = session.iter_frames(list(frames))
+        if config.speed.reader_thread:
+            reading = prefetch(reading)
+        for row, (index, images) in enumerate(reading):
             if isinstance(images, FrameReadError):
                 result = FrameResult(index, None, f"unreadable frame: {images}")
             else:
                 try:
-                    result = pipeline.run(index, images, previous if config.temporal else None)
+                    result = pipeline.run(index, images, previous if config.temporal else None, memory)
                 except (PluginError, ConfigError):
                     raise  # the whole run is misconfigured: stop at once
                 except SpinemocapError as exc:
@@ -250,6 +319,8 @@ def track_chunk(session_path: str, config: TrackConfig, frames: Sequence[int], p
                     if os.environ.get("SPINEMOCAP_DEBUG") == "1":
                         raise
                     result = FrameResult(index, None, f"internal error ({type(exc).__name__}): {exc}")
+            if memory is not None and result.fit is None:
+                memory.remember(index, None)  # unreadable or raised: the next frame starts afresh
             if result.fit is not None:
                 fit = result.fit
                 positions[row] = fit.positions_m

@@ -296,6 +296,33 @@ class ClassicalTapeDetector:
         """``image (H, W, 3)`` RGB uint8 → tape mask ``(H, W)`` bool (holes included)."""
         return self.detect_with_evidence(image)[0]
 
+    def detect_region(self, image: NDArray[np.uint8], box: tuple[int, int, int, int]
+                      ) -> tuple[Mask, tuple[int, int, int, int]] | None:
+        """The tape mask of the part ``box = (x0, y0, x1, y1)`` of ``image``, judged as in the whole
+        image (the tracker's predicted tape region, docs/tracking.md#speed).
+
+        The box is widened to the reduced image's pixel grid, the reduction factor is the whole
+        image's and the area limits are the whole image's, so a tape that lies inside the box
+        with some margin gets the mask :meth:`detect` gives it. Returns the mask of the crop and
+        the crop's box, or None without a colour model (per-image clustering needs the whole
+        image).
+        """
+        if self.colour is None:
+            return None
+        image = check_image(image)
+        h, w = image.shape[:2]
+        scale = self.scale if self.scale is not None else max(1, round(max(h, w) / 612))
+        x0, y0 = max(0, box[0] - box[0] % scale), max(0, box[1] - box[1] % scale)
+        x1 = x0 + (min(w, box[2]) - x0) // scale * scale
+        y1 = y0 + (min(h, box[3]) - y0) // scale * scale
+        if x1 - x0 < 8 * scale or y1 - y0 < 8 * scale:
+            return None
+        ratio = ((w // scale) * (h // scale)) / (((x1 - x0) // scale) * ((y1 - y0) // scale))
+        options = {**self._options(), "scale": scale, "min_area_frac": self.min_area_frac * ratio,
+                   "max_tape_frac": self.max_tape_frac * ratio}
+        inner = ClassicalTapeDetector(colour=self.colour, **options)  # type: ignore[arg-type]
+        return inner.detect(image[y0:y1, x0:x1]), (x0, y0, x1, y1)
+
     def detect_with_evidence(self, image: NDArray[np.uint8]) -> tuple[Mask, int]:
         """The tape mask of ``image`` and, without a colour model, the evidence for its colour
         (:meth:`auto_evidence`; 0 when nothing was found, or with a colour model)."""
