@@ -92,6 +92,8 @@ class SpeedConfig(BaseModel):
     roi_margin_px: int = Field(48, ge=0, le=10_000, description="… and by at least this many pixels")
     roi_refresh_frames: int = Field(25, ge=1, le=100_000, description="a full-image detection every this many "
                                     "frames (a second piece of tape, or one that came back, is found)")
+    roi_absent_frames: int = Field(5, ge=1, le=100_000, description="a camera that saw no tape searches its "
+                                   "whole image every this many frames (no tape reported in between)")
     skip_lp: bool = Field(True, description="when the previous frame's labelled dots, moved by their last "
                           "motion, explain the new candidate points, select the edges from them without the LP")
     skip_lp_recheck_frames: int = Field(10, ge=1, le=100_000,

@@ -107,7 +107,8 @@ class FramePipeline:
         self.edge_params = _params(EdgeParams, edge_options, "edge_options/solver_options")
         speed = config.speed
         self.region_params = RegionParams(margin=speed.roi_margin, margin_px=speed.roi_margin_px,
-                                          refresh_frames=speed.roi_refresh_frames) if speed.roi else None
+                                          refresh_frames=speed.roi_refresh_frames,
+                                          absent_frames=speed.roi_absent_frames) if speed.roi else None
         self.skip_params = SkipParams(recheck_frames=speed.skip_lp_recheck_frames) if speed.skip_lp else None
 
     def new_memory(self) -> ChunkMemory | None:

@@ -102,8 +102,7 @@ def test_regions_give_the_whole_image_dots_and_fall_back(capture: Path) -> None:
     for frame in images[1:]:
         found, used = detect_frame_in_regions(frame, tape, dots, predictor)
         whole = detect_frame(frame, tape, dots, keep_masks=True)
-        assert used == seen  # a camera that did not see the tape searches its whole image
-        seen = [len(d) > 0 for d in found.dots]
+        assert all(used)  # tape cameras in their boxes; the others not searched (absent_frames)
         for a, b in zip(found.dots, whole.dots, strict=True):
             np.testing.assert_allclose(a.centres_px, b.centres_px, atol=1e-9)
         for a, b in zip(found.masks, whole.masks, strict=True):
@@ -116,9 +115,13 @@ def test_regions_give_the_whole_image_dots_and_fall_back(capture: Path) -> None:
             x0, y0, x1, y1 = state.box
             state.box = (x0 + (x1 - x0) // 3, y0, x1, y1)
     found, used = detect_frame_in_regions(images[1], tape, dots, tight)
-    assert not any(used)
+    assert not any(u for u, s in zip(used, seen, strict=True) if s)
     whole = detect_frame(images[1], tape, dots)
     assert [len(d) for d in found.dots] == [len(d) for d in whole.dots]
+    # absent_frames = 1: a camera that saw no tape searches its whole image every frame
+    always = RegionPredictor(len(images[0]), RegionParams(absent_frames=1, refresh_frames=100))
+    detect_frame_in_regions(images[0], tape, dots, always)
+    assert detect_frame_in_regions(images[1], tape, dots, always)[1] == seen
     # every refresh_frames the whole images are searched
     every = RegionPredictor(len(images[0]), RegionParams(refresh_frames=1))
     detect_frame_in_regions(images[0], tape, dots, every)

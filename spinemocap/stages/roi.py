@@ -7,10 +7,14 @@ next box — moved by that motion, grown by ``margin`` of its size and ``margin_
 ``detect_region`` hook: the classical detector judges the crop as it would the whole image) and
 the dot detector inside the crop's mask. A camera falls back to the whole image when:
 
-* it has no prediction (the chunk's first frame, the tape was not seen, every ``refresh_frames``);
+* it has no prediction (the chunk's first frame, a failed frame, every ``refresh_frames``);
 * the detector has no ``detect_region`` hook (or declines, e.g. without a colour model);
 * the crop's mask comes within ``edge_px`` of a crop side that is not an image side (the tape may
   go on outside), or it has no holes, or fewer than ``min_dot_ratio`` of the previous frame's.
+
+A camera that saw no tape in the previous frame searches its whole image only every
+``absent_frames`` frames (and reports no tape in between): a tape enters a view gradually, so it
+is found at most ``absent_frames − 1`` frames late; 1 searches every frame.
 
 A mask well inside the crop, with the detector's margins inside it too, is the one the whole
 image gives (the classical detector's components outside the box are other objects, not this
@@ -43,12 +47,13 @@ class RegionParams:
     refresh_frames: int = 25
     edge_px: int = 24
     min_dot_ratio: float = 0.75
+    absent_frames: int = 5
 
     def __post_init__(self) -> None:
         if self.margin < 0 or self.margin_px < 0 or self.edge_px < 0:
             raise ValueError("RegionParams: margins must be ≥ 0")
-        if self.refresh_frames < 1:
-            raise ValueError("RegionParams.refresh_frames must be ≥ 1")
+        if self.refresh_frames < 1 or self.absent_frames < 1:
+            raise ValueError("RegionParams: refresh_frames and absent_frames must be ≥ 1")
 
 
 @dataclass(slots=True)
@@ -56,6 +61,7 @@ class _CameraState:
     box: Box | None = None
     motion: tuple[float, float] = (0.0, 0.0)
     n_dots: int = 0
+    absent: int = -1  # frames since the camera's whole image found no tape; -1: not known to be absent
 
 
 @dataclass(slots=True)
@@ -74,6 +80,12 @@ class RegionPredictor:
         """Forget everything (a failed frame): the next frame searches every whole image."""
         self._cams = [_CameraState() for _ in range(self.n_cams)]
         self.frames_since_full = 0
+
+    def skip_absent(self, camera: int) -> bool:
+        """Whether camera ``camera`` saw no tape lately and is not due for a whole-image search."""
+        absent = self._cams[camera].absent
+        return (absent >= 0 and (absent + 1) % self.params.absent_frames != 0
+                and self.frames_since_full < self.params.refresh_frames)
 
     def predict(self, sizes_px: Sequence[tuple[int, int]]) -> list[Box | None]:
         """Search box of each camera for the next frame; None = the whole image."""
@@ -98,13 +110,14 @@ class RegionPredictor:
         """Record camera ``camera``'s tape box (None: not seen) and its number of holes."""
         state = self._cams[camera]
         if box is None:
-            self._cams[camera] = _CameraState()
+            self._cams[camera] = _CameraState(absent=state.absent + 1)
             return
         if state.box is not None:
             state.motion = (0.5 * (box[0] + box[2] - state.box[0] - state.box[2]),
                             0.5 * (box[1] + box[3] - state.box[1] - state.box[3]))
         state.box = box
         state.n_dots = n_dots
+        state.absent = -1
 
     def previous_dots(self, camera: int) -> int:
         return self._cams[camera].n_dots
@@ -131,6 +144,14 @@ def detect_frame_in_regions(images: Sequence[Image], tape_detector: TapeDetector
     masks: list[NDArray[np.bool_]] = []
     used: list[bool] = []
     for c, (image, box) in enumerate(zip(images, boxes, strict=True)):
+        if box is None and predictor.skip_absent(c):
+            h, w = np.shape(image)[:2]
+            predictor.update(c, None, 0)
+            full_pass = False
+            used.append(True)
+            dots.append(Dots2D.empty())
+            masks.append(np.zeros((h, w), dtype=bool))
+            continue
         found = None
         if box is not None and region is not None:
             found = _detect_in_box(image, box, region, dot_detector, predictor.previous_dots(c), predictor.params)
