@@ -1,12 +1,25 @@
-"""Throughput and memory of the whole `spinemocap track` pipeline; prints Markdown tables.
+"""Speed of `spinemocap track` against the decode floor, all from one run; prints Markdown tables.
 
-    python benchmarks/bench_track.py --preset paper --frames 20 --jobs 1 2
-    python benchmarks/bench_track.py --preset small --memory 100 1000
+    python benchmarks/bench_track.py --half SESSION --frames 200 --paper SESSION --paper-frames 40 \\
+        --jobs 1 2 --compare-off --memory 1000
 
-Throughput: frame-sets per second for each --jobs, the median time of each stage per frame
-(from the track's own per-frame timings), the 3D stages' rate (candidates + edges + fit), and the
-floor: the time just to decode the frames. Memory: peak RSS of a `spinemocap track` process for
-sessions of different lengths (a looped video of a rendered capture, so no long render is needed).
+For each resolution (``half`` 1224×800 and ``paper`` 2448×1600, 6 cameras) the benchmark tracks
+the same frames as an image session (PNG) and as an MPEG-4 video session (mp4v): the session
+given (or rendered with ``spinemocap synth``, PNG) and the other format written from it, once,
+into ``--work``. Per session and ``--jobs`` it prints
+
+* **decode only**: the time to read every frame-set (the session reader, one thread);
+* **whole pipeline**: the wall time of ``run_track`` (setup — colour learning, the tape-scale
+  check, worker start-up — included), frame-sets/s and its ratio to the decode time;
+* the CPU time the run used (this process and its workers) and its share of the wall time — on
+  a shared machine a run gets less than its cores, and ``--jobs 2`` can only scale with a free core;
+* the serial set-up (colour learning, the tape-scale check) and a worker's start-up CPU;
+* the median of each stage per frame-set (the track's own per-frame timings), and the 3D stages'
+  rate (candidates + edges + fit);
+
+``--compare-off`` adds, in the same run, ``--jobs 1`` with every ``[speed]`` shortcut off (the
+library before issue 21 has no ``[speed]`` table: the script then runs without it). ``--memory``
+prints the peak RSS of a `spinemocap track` process on looped videos of the half session.
 """
 
 from __future__ import annotations
@@ -14,72 +27,177 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import resource
+import shutil
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
 
-from spinemocap.config import resolve_config
+from spinemocap.config import TrackConfig, resolve_config
 from spinemocap.io.session import open_session
-from spinemocap.synth import make_capture
 from spinemocap.tracking import run_track
+
+STAGES = ("detect", "candidates", "edges", "grey", "fit")
+OFF = {"roi": False, "skip_lp": False, "grey_on_demand": False, "reader_thread": False}
 
 
 def machine() -> str:
-    return f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+    try:
+        load = ", load average " + " ".join(f"{x:.1f}" for x in os.getloadavg())
+    except OSError:
+        load = ""
+    return f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}{load}"
 
 
-def capture(root: Path, preset: str, n_frames: int, occluders: str) -> Path:
-    session = root / f"{preset}-{n_frames}-{occluders}"
+def rendered(root: Path, preset: str, n_frames: int) -> Path:
+    from spinemocap.synth import make_capture
+
+    session = root / f"{preset}-images-{n_frames}"
     if not (session / "calibration.toml").exists():
-        make_capture(session, preset=preset, n_frames=n_frames, occluders=occluders, seed=1)
+        make_capture(session, preset=preset, n_frames=n_frames, seed=1)
     return session
 
 
-def decode_floor(session: Path) -> float:
+def is_video(session: Path) -> bool:
+    return (session / "videos").is_dir()
+
+
+def counterpart(source: Path, root: Path, n_frames: int) -> Path:
+    """The other format of ``source``'s first ``n_frames``: PNG folders from a video, mp4v from images."""
+    kind = "images" if is_video(source) else "video"
+    target = root / f"{source.name}-as-{kind}-{n_frames}"
+    if (target / "calibration.toml").exists():
+        return target
+    partial = target.with_name(target.name + ".partial")
+    shutil.rmtree(partial, ignore_errors=True)
+    partial.mkdir(parents=True)
+    shutil.copy(source / "calibration.toml", partial / "calibration.toml")
+    with open_session(source) as s:
+        n = min(n_frames, s.n_frames)
+        rate = float(s.fps or 100.0)
+        writers: list[Any] = []
+        if kind == "video":
+            (partial / "videos").mkdir()
+            writers = [cv2.VideoWriter(str(partial / "videos" / f"{cam.name}.mp4"), cv2.CAP_FFMPEG,
+                                       cv2.VideoWriter.fourcc(*"mp4v"), rate, cam.size_px, []) for cam in s.rig]
+        for index, images in s.iter_frames(range(n)):
+            for c, (cam, image) in enumerate(zip(s.rig, images, strict=True)):
+                bgr = cv2.cvtColor(np.asarray(image), cv2.COLOR_RGB2BGR)
+                if kind == "video":
+                    writers[c].write(bgr)
+                else:
+                    folder = partial / "images" / cam.name
+                    folder.mkdir(parents=True, exist_ok=True)
+                    cv2.imwrite(str(folder / f"{index:06d}.png"), bgr)
+        for writer in writers:
+            writer.release()
+    partial.rename(target)
+    return target
+
+
+def decode_s(session: Path, n_frames: int) -> float:
     with open_session(session) as s:
         t0 = time.perf_counter()
-        for _ in s.iter_frames(range(s.n_frames)):
+        for _ in s.iter_frames(range(min(n_frames, s.n_frames))):
             pass
-        return (time.perf_counter() - t0) / s.n_frames
+        return time.perf_counter() - t0
 
 
-def throughput(session: Path, jobs: list[int], mrf: str, work: Path) -> list[str]:
-    lines = ["| jobs | frame-sets/s | detect ms | candidates ms | edges ms | fit ms | 3D stages frames/s | failed |",
-             "|---:|---:|---:|---:|---:|---:|---:|---:|"]
-    for n in jobs:
-        config = resolve_config({"jobs": n, "mrf": mrf, "chunk_frames": 5})
-        t0 = time.perf_counter()
-        track = run_track(session, work / f"bench-{n}.npz", config, restart=True)
-        wall = time.perf_counter() - t0
-        timings = {k: np.median([f.timings_s.get(k, np.nan) for f in track.meta.frames])
-                   for k in ("detect", "candidates", "edges", "fit")}
-        three_d = timings["candidates"] + timings["edges"] + timings["fit"]
-        lines.append(f"| {n} | {len(track.frames) / wall:.2f} | {timings['detect'] * 1e3:.1f} | "
-                     f"{timings['candidates'] * 1e3:.1f} | {timings['edges'] * 1e3:.1f} | {timings['fit'] * 1e3:.1f} | "
-                     f"{1 / three_d:.1f} | {len(track.failed_frames)} |")
+def cpu_s() -> float:
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def track_row(session: Path, n_frames: int, jobs: int, work: Path, *, off: bool) -> dict[str, Any]:
+    options: dict[str, Any] = {"jobs": jobs, "frames": {"start": 0, "stop": n_frames}}
+    if off and "speed" in TrackConfig.model_fields:
+        options["speed"] = OFF
+    config = resolve_config(options)
+    c0, t0, m0 = cpu_s(), time.perf_counter(), time.thread_time()
+    track = run_track(session, work / f"bench-{session.name}-{jobs}-{int(off)}.npz", config, restart=True)
+    wall, cpu, main_cpu = time.perf_counter() - t0, cpu_s() - c0, time.thread_time() - m0
+    medians = {k: float(np.nanmedian([f.timings_s.get(k, np.nan) for f in track.meta.frames]))
+               if any(k in f.timings_s for f in track.meta.frames) else 0.0 for k in STAGES}
+    skipped = sum(1 for f in track.meta.frames if f.diagnostics.get("lp_status") == "skipped")
+    return {"jobs": jobs, "off": off, "wall": wall, "cpu": cpu, "main_cpu": main_cpu, "n": len(track.frames),
+            "medians": medians,
+            "failed": len(track.failed_frames), "skipped": skipped}
+
+
+def startup_cpu_s() -> float:
+    """CPU seconds of a new interpreter that imports what a worker process imports (spawn start-up)."""
+    code = ("import spinemocap.tracking, spinemocap.stages.fit.fitter, spinemocap_detectors.dots, "
+            "spinemocap_mrf.variants; from spinemocap.plugin.registry import Registry; Registry.load()")
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    subprocess.run([sys.executable, "-c", code], check=True)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
+
+
+def setup_s(session: Path, n_frames: int) -> tuple[float, float]:
+    """Wall and main-thread CPU seconds of the serial set-up before any frame is tracked: colour
+    learning and the tape-scale check (the parent does them before the workers start)."""
+    from spinemocap.io.layout_file import resolve_layout
+    from spinemocap.plugin.registry import Registry
+    from spinemocap.tracking import check_session_tape_scale, session_tape_detector
+
+    config = resolve_config({"frames": {"start": 0, "stop": n_frames}})
+    registry = Registry.load()
+    frames = list(range(n_frames))
+    t0, c0 = time.perf_counter(), time.thread_time()
+    detector, _ = session_tape_detector(session, config, frames, registry)
+    layout = resolve_layout(config.layout, rows=config.rows, layouts=registry.layouts)
+    check_session_tape_scale(session, config, frames, layout, registry, tape_detector=detector)
+    return time.perf_counter() - t0, time.thread_time() - c0
+
+
+def table(name: str, session: Path, n_frames: int, jobs: list[int], compare_off: bool, work: Path) -> list[str]:
+    decode = decode_s(session, n_frames)
+    setup_wall, setup_cpu = setup_s(session, n_frames)
+    rows = [track_row(session, n_frames, j, work, off=False) for j in jobs]
+    if compare_off:
+        rows.append(track_row(session, n_frames, 1, work, off=True))
+    n = rows[0]["n"]
+    lines = [f"#### {name}: {n} frame-sets, decode only {decode:.1f} s ({n / decode:.1f} frame-sets/s)", "",
+             f"Serial set-up (colour learning, tape-scale check): {setup_wall:.1f} s wall, {setup_cpu:.1f} s CPU; "
+             f"a worker's start-up (imports, plugins): {startup_cpu_s():.1f} s CPU.", "",
+             "| run | wall s | frame-sets/s | × decode | CPU s | CPU/wall | main-thread CPU ms/frame-set | " + " | ".join(f"{s} ms" for s in STAGES)
+             + " | 3D stages frames/s | LP skipped | failed |",
+             "|---|---:|---:|---:|---:|---:|---:|" + "---:|" * len(STAGES) + "---:|---:|---:|"]
+    for r in rows:
+        m = r["medians"]
+        three_d = m["candidates"] + m["edges"] + m["fit"]
+        label = f"--jobs {r['jobs']}" + (", [speed] off" if r["off"] else "")
+        lines.append(f"| {label} | {r['wall']:.1f} | {r['n'] / r['wall']:.2f} | {r['wall'] / decode:.1f} | "
+                     f"{r['cpu']:.1f} | {r['cpu'] / r['wall']:.2f} | "
+                     + (f"{1e3 * r['main_cpu'] / r['n']:.0f} | " if r["jobs"] == 1 else "– | ")
+                     + " | ".join(f"{1e3 * m[s]:.1f}" for s in STAGES)
+                     + f" | {1 / three_d:.0f} | {r['skipped']} | {r['failed']} |")
     return lines
 
 
 def looped_video_session(source: Path, n_frames: int, root: Path) -> Path:
-    """A session whose videos loop the source's frames up to ``n_frames`` (MJPG AVI)."""
-    target = root / f"loop-{n_frames}"
+    """A session whose mp4v videos loop the source's frames up to ``n_frames``."""
+    target = root / f"loop-{source.name}-{n_frames}"
     if (target / "calibration.toml").exists():
         return target
     (target / "videos").mkdir(parents=True)
-    (target / "calibration.toml").write_text((source / "calibration.toml").read_text())
+    shutil.copy(source / "calibration.toml", target / "calibration.toml")
     with open_session(source) as s:
-        frames = [s.read_frame(i) for i in range(s.n_frames)]
+        frames = [s.read_frame(i) for i in range(min(s.n_frames, 100))]
         for c, cam in enumerate(s.rig):
-            w, h = cam.size_px
-            writer = cv2.VideoWriter(str(target / "videos" / f"{cam.name}.avi"), cv2.VideoWriter_fourcc(*"MJPG"),
-                                     100.0, (w, h))
+            writer = cv2.VideoWriter(str(target / "videos" / f"{cam.name}.mp4"), cv2.CAP_FFMPEG,
+                                     cv2.VideoWriter.fourcc(*"mp4v"), 100.0, cam.size_px, [])
             for i in range(n_frames):
-                writer.write(np.ascontiguousarray(frames[i % len(frames)][c][:, :, ::-1]))
+                k = i % (2 * len(frames) - 2)  # back and forth: the motion stays continuous
+                writer.write(cv2.cvtColor(frames[k if k < len(frames) else 2 * len(frames) - 2 - k][c],
+                                          cv2.COLOR_RGB2BGR))
             writer.release()
     return target
 
@@ -93,41 +211,52 @@ sys.exit(code)
 """
 
 
-def peak_rss_mb(session: Path, out: Path, mrf: str) -> tuple[float, float]:
+def peak_rss_mb(session: Path, out: Path) -> tuple[float, float]:
     """Peak RSS (MB) and wall time of one `spinemocap track` run in its own process."""
-    cmd = [sys.executable, "-c", _CHILD, "track", str(session), "-o", str(out), "-q", "--mrf", mrf, "--restart"]
+    cmd = [sys.executable, "-c", _CHILD, "track", str(session), "-o", str(out), "-q", "--restart"]
     t0 = time.perf_counter()
     done = subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    wall = time.perf_counter() - t0
-    return int(done.stderr.strip().splitlines()[-1]) / 1024.0, wall
+    return int(done.stderr.strip().splitlines()[-1]) / 1024.0, time.perf_counter() - t0
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--preset", default="paper")
-    parser.add_argument("--frames", type=int, default=20)
-    parser.add_argument("--occluders", default="none")
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--half", type=Path, help="a 1224×800 session (images or video); default: render one")
+    parser.add_argument("--paper", type=Path, help="a 2448×1600 session (images or video); default: render one")
+    parser.add_argument("--frames", type=int, default=200, help="frame-sets of the half sessions")
+    parser.add_argument("--paper-frames", type=int, default=40, help="frame-sets of the paper sessions")
+    parser.add_argument("--resolutions", nargs="*", default=["half", "paper"], choices=["half", "paper"])
     parser.add_argument("--jobs", type=int, nargs="*", default=[1, 2])
-    parser.add_argument("--mrf", default="fast")
+    parser.add_argument("--compare-off", action="store_true", help="also --jobs 1 with every [speed] shortcut off")
     parser.add_argument("--memory", type=int, nargs="*", default=[], help="session lengths for the RSS table")
     parser.add_argument("--work", type=Path, default=Path(tempfile.gettempdir()) / "spinemocap-bench-track")
     args = parser.parse_args()
     args.work.mkdir(parents=True, exist_ok=True)
     print(f"machine: {machine()}\n")
-    session = capture(args.work, args.preset, args.frames, args.occluders)
-    print(f"### throughput, preset `{args.preset}`, {args.frames} frames, occluders {args.occluders}, mrf `{args.mrf}`\n")
-    floor = decode_floor(session)
-    print(f"decode only (PNG, 6 cameras): {1 / floor:.2f} frame-sets/s ({floor * 1e3:.0f} ms per frame-set)\n")
-    for line in throughput(session, args.jobs, args.mrf, args.work):
-        print(line)
+    sources = {"half": (args.half, args.frames), "paper": (args.paper, args.paper_frames)}
+    half_source: Path | None = None
+    for name in args.resolutions:
+        given, n_frames = sources[name]
+        source = given if given is not None else rendered(args.work, name, n_frames)
+        half_source = source if name == "half" else half_source
+        other = counterpart(source, args.work, n_frames)
+        for session in sorted((source, other), key=is_video, reverse=True):
+            with open_session(session) as s:
+                w, h = s.rig[0].size_px
+                kind = "MPEG-4 video" if is_video(session) else "PNG images"
+                label = f"{w}×{h} × {len(s.rig)} cameras, {kind}"
+            for line in table(label, session, n_frames, args.jobs, args.compare_off, args.work):
+                print(line, flush=True)
+            print(flush=True)
     if args.memory:
-        print("\n### peak RSS of `spinemocap track` (looped MJPG videos)\n")
+        source = half_source if half_source is not None else (args.half or rendered(args.work, "half", args.frames))
+        print("#### peak RSS of `spinemocap track` (looped mp4v videos of the half session)\n")
         print("| frames | peak RSS MB | wall s |")
         print("|---:|---:|---:|")
         for n in args.memory:
-            looped = looped_video_session(session, n, args.work)
-            rss, wall = peak_rss_mb(looped, args.work / f"mem-{n}.npz", args.mrf)
-            print(f"| {n} | {rss:.0f} | {wall:.0f} |")
+            looped = looped_video_session(source, n, args.work)
+            rss, wall = peak_rss_mb(looped, args.work / f"mem-{n}.npz")
+            print(f"| {n} | {rss:.0f} | {wall:.0f} |", flush=True)
 
 
 if __name__ == "__main__":

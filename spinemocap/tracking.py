@@ -11,6 +11,7 @@ import hashlib
 import json
 import logging
 import os
+import pickle
 import shutil
 import threading
 from collections.abc import Callable, Iterator, Sequence
@@ -187,19 +188,25 @@ def _session_pipeline(session: str | Path, config: TrackConfig, registry: Regist
     return build_pipeline(config, rig, layout, registry, tape_detector=tape_detector)
 
 
-_WORKER_PIPELINE: dict[tuple[str, str, int], FramePipeline] = {}
+_WORKER_PIPELINE: dict[tuple[str, str, str], FramePipeline] = {}
 
 
-def _worker_chunk(session: str, config_json: str, frames: list[int], tape_detector: Any = None) -> ChunkResult:
-    """Process-pool / Dask task: build the registry and pipeline once per worker process, then run a chunk."""
+def _worker_chunk(session: str, config_json: str, frames: list[int], tape_detector: bytes | None = None) -> ChunkResult:
+    """Process-pool / Dask task: build the registry and pipeline once per worker process, then run a chunk.
+
+    ``tape_detector`` is the learned detector, pickled once by the parent: the worker keys its
+    cached pipeline on those bytes and unpickles them only when it builds one (an unpickled
+    object is new with every task, so keying on it rebuilt the pipeline for every chunk).
+    """
     import cv2
 
     cv2.setNumThreads(1)
     config = TrackConfig.model_validate_json(config_json)
-    key = (session, config_json, id(tape_detector) if tape_detector is not None else 0)
+    key = (session, config_json, hashlib.sha256(tape_detector).hexdigest() if tape_detector is not None else "")
     pipeline = _WORKER_PIPELINE.get(key)
     if pipeline is None:
-        pipeline = _session_pipeline(session, config, Registry.load(), tape_detector=tape_detector)
+        detector = pickle.loads(tape_detector) if tape_detector is not None else None
+        pipeline = _session_pipeline(session, config, Registry.load(), tape_detector=detector)
         _WORKER_PIPELINE.clear()
         _WORKER_PIPELINE[key] = pipeline
     return track_chunk(session, config, frames, pipeline)
@@ -461,12 +468,13 @@ def _execute(session: Path, config: TrackConfig, chunks: list[list[int]], regist
         return
     import multiprocessing
 
+    detector_bytes = _pickled(tape_detector)
     context = multiprocessing.get_context("spawn")
     pool = ProcessPoolExecutor(max_workers=config.jobs, mp_context=context, initializer=_worker_init,
                                initargs=(os.getpid(),))
     try:
         pending: set[Future[ChunkResult]] = {
-            pool.submit(_worker_chunk, str(session), config_json, c, tape_detector) for c in chunks
+            pool.submit(_worker_chunk, str(session), config_json, c, detector_bytes) for c in chunks
         }
         while pending:
             finished, pending = wait(pending, return_when=FIRST_COMPLETED)
@@ -482,6 +490,10 @@ def _execute(session: Path, config: TrackConfig, chunks: list[list[int]], regist
             worker.join(5)
         raise
     pool.shutdown(wait=True)
+
+
+def _pickled(value: Any) -> bytes | None:
+    return None if value is None else pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL)
 
 
 _PARENT_POLL_S = 0.5
@@ -521,7 +533,8 @@ def _execute_dask(session: str, config: TrackConfig, config_json: str, chunks: l
     except OSError as exc:
         raise ConfigError(f"cannot reach the Dask scheduler at {config.scheduler}: {exc}") from None
     try:
-        futures = [client.submit(_worker_chunk, session, config_json, c, tape_detector, pure=False) for c in chunks]
+        detector_bytes = _pickled(tape_detector)
+        futures = [client.submit(_worker_chunk, session, config_json, c, detector_bytes, pure=False) for c in chunks]
         for future in as_completed(futures):
             yield future.result()
     finally:
