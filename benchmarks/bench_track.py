@@ -226,6 +226,7 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=200, help="frame-sets of the half sessions")
     parser.add_argument("--paper-frames", type=int, default=40, help="frame-sets of the paper sessions")
     parser.add_argument("--resolutions", nargs="*", default=["half", "paper"], choices=["half", "paper"])
+    parser.add_argument("--formats", nargs="*", default=["video", "images"], choices=["video", "images"])
     parser.add_argument("--jobs", type=int, nargs="*", default=[1, 2])
     parser.add_argument("--compare-off", action="store_true", help="also --jobs 1 with every [speed] shortcut off")
     parser.add_argument("--memory", type=int, nargs="*", default=[], help="session lengths for the RSS table")
@@ -241,6 +242,8 @@ def main() -> None:
         half_source = source if name == "half" else half_source
         other = counterpart(source, args.work, n_frames)
         for session in sorted((source, other), key=is_video, reverse=True):
+            if ("video" if is_video(session) else "images") not in args.formats:
+                continue
             with open_session(session) as s:
                 w, h = s.rig[0].size_px
                 kind = "MPEG-4 video" if is_video(session) else "PNG images"

@@ -195,14 +195,11 @@ def _assign(pos: FloatArray, cloud: FloatArray, tau: float) -> IntArray:
     dist, idx = nearest_distance(pos, cloud)
     idx = np.where(dist < tau, idx, -1)
     order = np.argsort(dist)
-    seen: set[int] = set()
-    for j in order:
-        if idx[j] >= 0:
-            if int(idx[j]) in seen:
-                idx[j] = -1
-            else:
-                seen.add(int(idx[j]))
-    return idx
+    claims = order[idx[order] >= 0]  # dots with a point, closest first
+    _, first = np.unique(idx[claims], return_index=True)  # the closest claim of each point
+    out = np.full(len(pos), -1, dtype=np.int64)
+    out[claims[first]] = idx[claims[first]]
+    return out
 
 
 class _Mrf1Objective:
