@@ -11,8 +11,10 @@ into ``--work``. Per session and ``--jobs`` it prints
 * **decode only**: the time to read every frame-set (the session reader, one thread);
 * **whole pipeline**: the wall time of ``run_track`` (setup — colour learning, the tape-scale
   check, worker start-up — included), frame-sets/s and its ratio to the decode time;
-* the CPU time the run used (this process and its workers) and its share of the wall time — on
-  a shared machine a run gets less than its cores, and ``--jobs 2`` can only scale with a free core;
+* the CPU time the run used (this process and its workers), its ratio to the decode's CPU time
+  (what the ratio of wall times would be on a machine of one's own) and its share of the wall
+  time — on a shared machine a run gets less than its cores, and ``--jobs 2`` can only scale with
+  a free core; the main thread's CPU per frame-set (``--jobs 1``: the stages, not the reader thread);
 * the serial set-up (colour learning, the tape-scale check) and a worker's start-up CPU;
 * the median of each stage per frame-set (the track's own per-frame timings), and the 3D stages'
   rate (candidates + edges + fit);
@@ -101,12 +103,18 @@ def counterpart(source: Path, root: Path, n_frames: int) -> Path:
     return target
 
 
-def decode_s(session: Path, n_frames: int) -> float:
+def decode_s(session: Path, n_frames: int) -> tuple[float, float]:
+    """Wall and CPU seconds (every thread of this process: FFmpeg decodes in its own) to read the frames."""
     with open_session(session) as s:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), _self_cpu_s()
         for _ in s.iter_frames(range(min(n_frames, s.n_frames))):
             pass
-        return time.perf_counter() - t0
+        return time.perf_counter() - t0, _self_cpu_s() - c0
+
+
+def _self_cpu_s() -> float:
+    me = resource.getrusage(resource.RUSAGE_SELF)
+    return me.ru_utime + me.ru_stime
 
 
 def cpu_s() -> float:
@@ -158,24 +166,25 @@ def setup_s(session: Path, n_frames: int) -> tuple[float, float]:
 
 
 def table(name: str, session: Path, n_frames: int, jobs: list[int], compare_off: bool, work: Path) -> list[str]:
-    decode = decode_s(session, n_frames)
+    decode, decode_cpu = decode_s(session, n_frames)
     setup_wall, setup_cpu = setup_s(session, n_frames)
     rows = [track_row(session, n_frames, j, work, off=False) for j in jobs]
     if compare_off:
         rows.append(track_row(session, n_frames, 1, work, off=True))
     n = rows[0]["n"]
-    lines = [f"#### {name}: {n} frame-sets, decode only {decode:.1f} s ({n / decode:.1f} frame-sets/s)", "",
+    lines = [f"#### {name}: {n} frame-sets, decode only {decode:.1f} s wall ({n / decode:.1f} frame-sets/s), "
+             f"{decode_cpu:.1f} s CPU", "",
              f"Serial set-up (colour learning, tape-scale check): {setup_wall:.1f} s wall, {setup_cpu:.1f} s CPU; "
              f"a worker's start-up (imports, plugins): {startup_cpu_s():.1f} s CPU.", "",
-             "| run | wall s | frame-sets/s | × decode | CPU s | CPU/wall | main-thread CPU ms/frame-set | " + " | ".join(f"{s} ms" for s in STAGES)
+             "| run | wall s | frame-sets/s | × decode | CPU s | CPU × decode | CPU/wall | main-thread CPU ms/frame-set | " + " | ".join(f"{s} ms" for s in STAGES)
              + " | 3D stages frames/s | LP skipped | failed |",
-             "|---|---:|---:|---:|---:|---:|---:|" + "---:|" * len(STAGES) + "---:|---:|---:|"]
+             "|---|---:|---:|---:|---:|---:|---:|---:|" + "---:|" * len(STAGES) + "---:|---:|---:|"]
     for r in rows:
         m = r["medians"]
         three_d = m["candidates"] + m["edges"] + m["fit"]
         label = f"--jobs {r['jobs']}" + (", [speed] off" if r["off"] else "")
         lines.append(f"| {label} | {r['wall']:.1f} | {r['n'] / r['wall']:.2f} | {r['wall'] / decode:.1f} | "
-                     f"{r['cpu']:.1f} | {r['cpu'] / r['wall']:.2f} | "
+                     f"{r['cpu']:.1f} | {r['cpu'] / max(decode_cpu, 1e-9):.1f} | {r['cpu'] / r['wall']:.2f} | "
                      + (f"{1e3 * r['main_cpu'] / r['n']:.0f} | " if r["jobs"] == 1 else "– | ")
                      + " | ".join(f"{1e3 * m[s]:.1f}" for s in STAGES)
                      + f" | {1 / three_d:.0f} | {r['skipped']} | {r['failed']} |")
