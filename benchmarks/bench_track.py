@@ -199,23 +199,28 @@ def looped_video_session(source: Path, n_frames: int, root: Path) -> Path:
     (target / "videos").mkdir(parents=True)
     shutil.copy(source / "calibration.toml", target / "calibration.toml")
     with open_session(source) as s:
-        frames = [s.read_frame(i) for i in range(min(s.n_frames, 100))]
-        for c, cam in enumerate(s.rig):
+        n = min(s.n_frames, 100)
+        for c, cam in enumerate(s.rig):  # one camera's frames at a time: ~0.3 GB, not 1.8
+            frames = [s.read_frame(i)[c] for i in range(n)]
             writer = cv2.VideoWriter(str(target / "videos" / f"{cam.name}.mp4"), cv2.CAP_FFMPEG,
                                      cv2.VideoWriter.fourcc(*"mp4v"), 100.0, cam.size_px, [])
             for i in range(n_frames):
-                k = i % (2 * len(frames) - 2)  # back and forth: the motion stays continuous
-                writer.write(cv2.cvtColor(frames[k if k < len(frames) else 2 * len(frames) - 2 - k][c],
-                                          cv2.COLOR_RGB2BGR))
+                k = i % (2 * n - 2)  # back and forth: the motion stays continuous
+                writer.write(cv2.cvtColor(frames[k if k < n else 2 * n - 2 - k], cv2.COLOR_RGB2BGR))
             writer.release()
+            del frames
     return target
 
 
+# VmHWM, the peak RSS of this process's own memory: ru_maxrss would start from the benchmark
+# process's RSS at the fork (Linux carries it over the exec), so a benchmark holding frames
+# would be measured instead of the track command
 _CHILD = """
-import resource, sys
+import sys
 from spinemocap.cli.main import run
 code = run(sys.argv[1:])
-print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)
+hwm = [line.split()[1] for line in open("/proc/self/status") if line.startswith("VmHWM:")]
+print(hwm[0], file=sys.stderr)
 sys.exit(code)
 """
 

@@ -153,9 +153,10 @@ class FramePipeline:
         t2 = time.perf_counter()
         timings["candidates"] = t2 - t1
         selection = None
-        predicted = None if memory is None or self.skip_params is None else memory.predicted(frame, self.skip_params)
-        if predicted is not None:
-            selection = select_from_previous(points, self.layout, predicted, self.edge_params, self.skip_params)
+        skip = self.skip_params
+        predicted = None if memory is None or skip is None else memory.predicted(frame, skip)
+        if predicted is not None and skip is not None:
+            selection = select_from_previous(points, self.layout, predicted, self.edge_params, skip)
         if selection is None:
             selection = select_edges(points, self.layout, self.solver, self.edge_params)
             if memory is not None:

@@ -320,7 +320,7 @@ class ClassicalTapeDetector:
         ratio = ((w // scale) * (h // scale)) / (((x1 - x0) // scale) * ((y1 - y0) // scale))
         options = {**self._options(), "scale": scale, "min_area_frac": self.min_area_frac * ratio,
                    "max_tape_frac": self.max_tape_frac * ratio}
-        inner = ClassicalTapeDetector(colour=self.colour, **options)  # type: ignore[arg-type]
+        inner = ClassicalTapeDetector(colour=self.colour, **options)
         return inner.detect(image[y0:y1, x0:x1]), (x0, y0, x1, y1)
 
     def detect_with_evidence(self, image: NDArray[np.uint8]) -> tuple[Mask, int]:

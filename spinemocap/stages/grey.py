@@ -51,7 +51,7 @@ class GreyOnDemand:
                 if crop.size == 0:
                     return np.zeros(crop.shape[:2], np.float32)
                 return grey_image(crop)
-        return grey_image(self._rgb)[key]  # type: ignore[no-any-return]
+        return grey_image(self._rgb)[key]
 
     def __array__(self, dtype: Any = None, copy: Any = None) -> NDArray[Any]:
         grey = grey_image(self._rgb)
