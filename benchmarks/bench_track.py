@@ -21,7 +21,9 @@ into ``--work``. Per session and ``--jobs`` it prints
 
 ``--compare-off`` adds, in the same run, ``--jobs 1`` with every ``[speed]`` shortcut off (the
 library before issue 21 has no ``[speed]`` table: the script then runs without it). ``--memory``
-prints the peak RSS of a `spinemocap track` process on looped videos of the half session.
+prints the peak RSS of a `spinemocap track` process on looped videos of the half session;
+``--stage-cpu N`` the CPU time of each stage (main thread, frames decoded beforehand) with the
+shortcuts on and off — the comparison that the machine's load does not blur.
 """
 
 from __future__ import annotations
@@ -191,6 +193,54 @@ def table(name: str, session: Path, n_frames: int, jobs: list[int], compare_off:
     return lines
 
 
+def stage_cpu(session: Path, n_frames: int, *, off: bool) -> tuple[dict[str, float], float]:
+    """Median main-thread CPU ms of each stage and the mean per frame-set, frames decoded beforehand.
+
+    The pipeline's stage clock reads ``time.perf_counter``; here it reads ``time.thread_time``
+    instead, so each stage's time is the CPU it used, whatever else runs on the machine.
+    """
+    import types
+
+    import spinemocap.pipeline as pipeline_module
+    from spinemocap.plugin.registry import Registry
+    from spinemocap.tracking import _session_pipeline, session_tape_detector
+
+    options: dict[str, Any] = {"speed": OFF} if off and "speed" in TrackConfig.model_fields else {}
+    config = resolve_config(options)
+    registry = Registry.load()
+    detector, _ = session_tape_detector(session, config, list(range(n_frames)), registry)
+    pipe = _session_pipeline(session, config, registry, tape_detector=detector)
+    with open_session(session) as s:
+        frames = [s.read_frame(i) for i in range(min(n_frames, s.n_frames))]
+    clock = pipeline_module.time
+    pipeline_module.time = types.SimpleNamespace(perf_counter=time.thread_time)  # type: ignore[assignment]
+    try:
+        memory = pipe.new_memory() if hasattr(pipe, "new_memory") else None
+        previous = None
+        records = []
+        start = time.thread_time()
+        for index, images in enumerate(frames):
+            result = pipe.run(index, images, previous, memory) if memory is not None else pipe.run(index, images, previous)
+            previous = result.fit if result.fit is not None else previous
+            records.append(result.timings_s)
+        total = time.thread_time() - start
+    finally:
+        pipeline_module.time = clock
+    medians = {k: 1e3 * float(np.median([r.get(k, 0.0) for r in records])) for k in STAGES}
+    return medians, 1e3 * total / len(frames)
+
+
+def stage_cpu_table(session: Path, n_frames: int) -> list[str]:
+    lines = [f"#### main-thread CPU per stage, {n_frames} frame-sets of {session.name} decoded beforehand, one chunk", "",
+             "| run | " + " | ".join(f"{s} ms" for s in STAGES) + " | mean per frame-set ms | frame-sets per CPU-s |",
+             "|---|" + "---:|" * (len(STAGES) + 2)]
+    for off in (False, True):
+        medians, mean = stage_cpu(session, n_frames, off=off)
+        lines.append(f"| {'[speed] off' if off else 'default'} | " + " | ".join(f"{medians[s]:.1f}" for s in STAGES)
+                     + f" | {mean:.0f} | {1e3 / mean:.1f} |")
+    return lines
+
+
 def looped_video_session(source: Path, n_frames: int, root: Path) -> Path:
     """A session whose mp4v videos loop the source's frames up to ``n_frames``."""
     target = root / f"loop-{source.name}-{n_frames}"
@@ -244,6 +294,8 @@ def main() -> None:
     parser.add_argument("--jobs", type=int, nargs="*", default=[1, 2])
     parser.add_argument("--compare-off", action="store_true", help="also --jobs 1 with every [speed] shortcut off")
     parser.add_argument("--memory", type=int, nargs="*", default=[], help="session lengths for the RSS table")
+    parser.add_argument("--stage-cpu", type=int, default=0, metavar="N",
+                        help="also the CPU of each stage on N frame-sets of the half session, [speed] on and off")
     parser.add_argument("--work", type=Path, default=Path(tempfile.gettempdir()) / "spinemocap-bench-track")
     args = parser.parse_args()
     args.work.mkdir(parents=True, exist_ok=True)
@@ -265,6 +317,11 @@ def main() -> None:
             for line in table(label, session, n_frames, args.jobs, args.compare_off, args.work):
                 print(line, flush=True)
             print(flush=True)
+    if args.stage_cpu:
+        source = half_source if half_source is not None else (args.half or rendered(args.work, "half", args.frames))
+        for line in stage_cpu_table(source, args.stage_cpu):
+            print(line, flush=True)
+        print(flush=True)
     if args.memory:
         source = half_source if half_source is not None else (args.half or rendered(args.work, "half", args.frames))
         print("#### peak RSS of `spinemocap track` (looped mp4v videos of the half session)\n")
