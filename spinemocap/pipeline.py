@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable, Sequence
+from contextlib import ExitStack, closing
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -293,7 +294,8 @@ def track_chunk(session_path: str, config: TrackConfig, frames: Sequence[int], p
     from spinemocap.io.prefetch import prefetch
     from spinemocap.io.session import FrameReadError, open_session_for
 
-    with open_session_for(session_path, config) as session:
+    # the reader thread is stopped (ExitStack) before the session's videos are released
+    with open_session_for(session_path, config) as session, ExitStack() as stack:
         n_dots = pipeline.layout.n_dots
         t = len(frames)
         positions = np.full((t, n_dots, 3), np.nan)
@@ -306,7 +308,7 @@ def track_chunk(session_path: str, config: TrackConfig, frames: Sequence[int], p
         memory = pipeline.new_memory()
         reading = session.iter_frames(list(frames))
         if config.speed.reader_thread:
-            reading = prefetch(reading)
+            reading = stack.enter_context(closing(prefetch(reading)))
         for row, (index, images) in enumerate(reading):
             if isinstance(images, FrameReadError):
                 result = FrameResult(index, None, f"unreadable frame: {images}")

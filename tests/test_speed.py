@@ -176,3 +176,25 @@ def test_paper_method_turns_the_temporal_shortcuts_off() -> None:
     assert not paper.speed.roi and not paper.speed.skip_lp
     default = resolve_config({}, {})
     assert default.speed.roi and default.speed.skip_lp
+
+
+def test_a_stopped_chunk_stops_its_reader_thread_first(capture: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from spinemocap.errors import PluginError
+    from spinemocap.pipeline import track_chunk
+    from spinemocap.plugin.registry import Registry
+    from spinemocap.tracking import _session_pipeline
+
+    config = resolve_config({})
+    pipeline = _session_pipeline(capture, config, Registry.load())
+    calls = []
+
+    def run(frame, images, previous=None, memory=None):
+        calls.append(frame)
+        raise PluginError("a misconfigured plugin")
+
+    monkeypatch.setattr(pipeline, "run", run)
+    before = {t.name for t in threading.enumerate()}
+    with pytest.raises(PluginError):
+        track_chunk(str(capture), config, [0, 1, 2, 3, 4, 5], pipeline)
+    assert calls == [0]
+    assert "spinemocap-reader" not in {t.name for t in threading.enumerate()} - before
