@@ -14,7 +14,7 @@ Groups (see ``docs/architecture.md``):
 
 * plugin records and hooks — :class:`TapeDetectorPlugin`, :class:`DotDetectorPlugin`,
   :class:`SolverPlugin`, :class:`MrfPlugin`, :class:`LayoutPlugin`, :class:`ExporterPlugin`,
-  :class:`CalibrationReaderPlugin`, :data:`hookimpl`, :class:`Registry`;
+  :class:`CalibrationReaderPlugin`, :class:`BodyModelPlugin`, :data:`hookimpl`, :class:`Registry`;
 * protocols an implementation satisfies — :class:`TapeDetector`, :class:`DotDetector`,
   :class:`LpSolver`, :class:`MrfVariant`, :class:`Exporter`, :class:`CalibrationReader`;
 * values between stages — :class:`Dots2D`, :class:`FrameDetections`, :class:`TapeFit`,
@@ -65,6 +65,7 @@ from spinemocap.plugin.protocols import (
     TapeDetector,
 )
 from spinemocap.plugin.records import (
+    BodyModelPlugin,
     CalibrationReaderPlugin,
     DotDetectorPlugin,
     ExporterPlugin,
@@ -108,7 +109,7 @@ _LAZY: dict[str, str] = {
 }
 
 __all__ = [
-    "BinaryProgram", "CalibrationError", "CalibrationReader", "CalibrationReaderPlugin", "Camera", "ConfigError",
+    "BinaryProgram", "BodyModelPlugin", "CalibrationError", "CalibrationReader", "CalibrationReaderPlugin", "Camera", "ConfigError",
     "DotDetector", "DotDetectorPlugin", "DotStatus", "Dots2D", "ExportError", "Exporter", "ExporterPlugin",
     "FitFailure", "FrameDetections", "InputError", "LayoutError", "LayoutPlugin", "LpResult", "LpSolver",
     "LpStatus", "MrfPlugin", "MrfVariant", "PluginError", "PluginRecord", "Rig", "SessionError", "SolverPlugin",

@@ -27,6 +27,7 @@ import pluggy
 
 from spinemocap.plugin.records import (
     RECORD_TYPES,
+    BodyModelPlugin,
     CalibrationReaderPlugin,
     DotDetectorPlugin,
     ExporterPlugin,
@@ -122,6 +123,18 @@ def spinemocap_calibration_readers() -> Iterable[CalibrationReaderPlugin]:
         @hookimpl
         def spinemocap_calibration_readers():
             return [CalibrationReaderPlugin("qualisys", factory=QtmReader, suffixes=(".qca",))]
+    """
+
+
+@hookspec
+def spinemocap_body_models() -> Iterable[BodyModelPlugin]:
+    """Parametric body models for the MoSh-style fit (``spinemocap compare mosh --body-model NAME``).
+
+    Example::
+
+        @hookimpl
+        def spinemocap_body_models():
+            return [BodyModelPlugin("my-model", factory=MyModel, requires=("torch",), needs_model_path=True)]
     """
 
 

@@ -29,6 +29,7 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "spinemocap_detectors",
     "spinemocap_mrf",
     "spinemocap_exporters",
+    "spinemocap_bodymodels",
 )
 ENTRY_POINT_GROUP = "spinemocap"
 

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar
 
 if TYPE_CHECKING:
+    from spinemocap.compare.body_model import BodyModel
     from spinemocap.layout import TapeLayout
     from spinemocap.plugin.protocols import (
         CalibrationReader,
@@ -111,6 +112,18 @@ class CalibrationReaderPlugin(PluginRecord):
     attribute: ClassVar[str] = "calibration_readers"
 
 
+@dataclass(frozen=True, slots=True)
+class BodyModelPlugin(PluginRecord):
+    """``factory(model_path: Path | None = None) -> BodyModel`` (:mod:`spinemocap.compare.body_model`);
+    ``needs_model_path``: the model reads the user's model files (``--model-path``)."""
+
+    needs_model_path: bool = False
+    factory: Callable[..., BodyModel]
+    kind: ClassVar[str] = "body_model"
+    hook: ClassVar[str] = "spinemocap_body_models"
+    attribute: ClassVar[str] = "body_models"
+
+
 RECORD_TYPES: tuple[type[PluginRecord], ...] = (
     TapeDetectorPlugin,
     DotDetectorPlugin,
@@ -119,5 +132,6 @@ RECORD_TYPES: tuple[type[PluginRecord], ...] = (
     LayoutPlugin,
     ExporterPlugin,
     CalibrationReaderPlugin,
+    BodyModelPlugin,
 )
 KINDS: tuple[str, ...] = tuple(r.kind for r in RECORD_TYPES)

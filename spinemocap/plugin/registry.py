@@ -17,6 +17,7 @@ from spinemocap.errors import PluginError
 from spinemocap.plugin.manager import LoadedPlugins, get_plugin_manager
 from spinemocap.plugin.records import (
     RECORD_TYPES,
+    BodyModelPlugin,
     CalibrationReaderPlugin,
     DotDetectorPlugin,
     ExporterPlugin,
@@ -30,7 +31,8 @@ from spinemocap.plugin.records import (
 R = TypeVar("R", bound=PluginRecord)
 
 _EXTRA_OF_MODULE = {"torch": "torch", "torchvision": "torch", "opensim": "opensim",
-                    "pyomo": "pyomo", "gurobipy": "gurobi", "dask": "dask", "distributed": "dask"}
+                    "pyomo": "pyomo", "gurobipy": "gurobi", "dask": "dask", "distributed": "dask",
+                    "anny": "body", "smplx": "smplx"}
 
 
 @dataclass(frozen=True, slots=True)
@@ -111,6 +113,7 @@ class Registry:
     layouts: KindRegistry[LayoutPlugin]
     exporters: KindRegistry[ExporterPlugin]
     calibration_readers: KindRegistry[CalibrationReaderPlugin]
+    body_models: KindRegistry[BodyModelPlugin]
 
     def __init__(self, loaded: LoadedPlugins) -> None:
         self.loaded = loaded
