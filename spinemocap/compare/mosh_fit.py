@@ -16,8 +16,8 @@ body fit's error on the tape.
 * objective (a negative log posterior over ``T·M`` observed marker coordinates):
   ``Σ_tm ‖m̂_tm − m_tm‖² / σ_m² + Σ_t Σ ((θ_t − μ_θ) / σ_θ)² + ((s − s₀) / σ_s)²``, with the
   model's Gaussian pose and shape priors (``σ_m`` default 5 mm), divided by ``T·M``;
-* from the neutral body (``s₀``, ``θ = 0``): Adam (``adam_iterations``, learning rate 0.02 for
-  rotations and shape, 0.005 m for translations), then L-BFGS with a strong-Wolfe line search
+* from the neutral body (``s₀``, ``θ = 0``): Adam (``adam_iterations``, learning rate 0.05 for
+  rotations and shape, 0.0125 m for translations), then L-BFGS with a strong-Wolfe line search
   (``lbfgs_iterations``).
 
 **Tape** (:func:`mosh_experiment`): the reference dots of frame ``reference_frame`` (the true
@@ -84,7 +84,7 @@ def _start(placement: MarkerPlacement, neutral_markers: FloatArray, observed: Fl
 
 def fit_body(model: BodyModel, placement: MarkerPlacement, observed_m: FloatArray, *,
              frames: NDArray[np.int64] | None = None, adam_iterations: int = 150, lbfgs_iterations: int = 30,
-             marker_sigma_mm: float = 5.0) -> BodyFit:
+             marker_sigma_mm: float = 5.0, learning_rate: float = 0.05) -> BodyFit:
     """Fit ``model`` to markers ``observed_m (T, M, 3)`` (module docstring)."""
     import torch
 
@@ -123,7 +123,8 @@ def fit_body(model: BodyModel, placement: MarkerPlacement, observed_m: FloatArra
         prior = (((pose - mu) / sd) ** 2).sum() + (((shape - s0) / s_std) ** 2).sum()
         return (data + prior) / n_obs
 
-    adam = torch.optim.Adam([{"params": [shape, pose, omega], "lr": 0.02}, {"params": [tau], "lr": 0.005}])
+    adam = torch.optim.Adam([{"params": [shape, pose, omega], "lr": learning_rate},
+                             {"params": [tau], "lr": learning_rate / 4}])
     for _ in range(adam_iterations):
         adam.zero_grad()
         loss = objective()
