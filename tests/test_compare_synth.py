@@ -158,7 +158,7 @@ def test_benchmark_paper_without_tracking_writes_tables_and_plots(capture: Path,
     docs.write_text("# Benchmarks\n\n## other\n\nkeep me\n")
     work = capture.parent  # the fixture capture is reused: same preset, seed, motion, frames
     code = run(["benchmark", "paper", "--work", str(work), "--frames", str(N_FRAMES), "--occlusion", "none",
-                "--no-track", "--docs", str(docs)])
+                "--no-track", "--no-realistic", "--docs", str(docs)])
     printed = capsys.readouterr().out
     assert code == 0, printed
     text = docs.read_text()

@@ -175,3 +175,45 @@ def test_compare_mosh_with_anny_on_a_rendered_capture(tmp_path: Path, capsys: py
     assert d["marker_rms_mm"] < 5.0, d["marker_rms_per_frame_mm"]
     assert np.isfinite(d["mean_mm"]) and np.isfinite(d["p95_mm"]) and d["mean_mm"] < 10.0
     assert d["frames"] == [0, 1] and d["compared_with"] == "true dots"
+
+
+@pytest.mark.render
+@pytest.mark.slow
+@anny_missing
+def test_benchmark_paper_realistic_section(tmp_path: Path) -> None:
+    """The realistic-body part of ``benchmark paper``: planes and the anny MoSh fit on an anny capture
+    (2 cameras, reused by the benchmark as one with the same preset, seed, motion, frames and rate)."""
+    from spinemocap.compare.paper_realistic import (
+        BEGIN,
+        END,
+        SECTION,
+        markdown_realistic,
+        run_realistic,
+    )
+    from spinemocap.compare.tables import write_docs_section
+    from spinemocap.synth import make_capture
+
+    make_capture(tmp_path / "anny-forward-bend", n_frames=2, rate_hz=2, n_cams=2, seed=0, noise=False, body="anny",
+                 occluders="none", motion="forward-bend")
+    runs = run_realistic(tmp_path, n_frames=2, rate_hz=2, motions=("forward-bend",), track=False, mosh_frames=2,
+                         adam_iterations=20, lbfgs_iterations=5)
+    (real,) = runs
+    assert real.timings_s["render"] == 0.0  # reused
+    assert len(real.mosh) == 2 and len(real.planes) == 3 and real.ours is None
+    assert all(np.isfinite(m.overall.mean_mm) and np.isfinite(m.fit.marker_rms_mm).all() for m in real.mosh)
+    assert all(np.isfinite(p.hausdorff_mm).all() for p in real.planes)
+    assert "soft-tissue" in real.mosh[1].markers_source
+    docs = tmp_path / "benchmarks.md"
+    docs.write_text("# Benchmarks\n\nkeep me\n")
+    body = markdown_realistic(runs)
+    write_docs_section(docs, body, begin=BEGIN, end=END, heading=SECTION)
+    text = docs.read_text()
+    assert "keep me" in text and SECTION in text
+    section = text[text.index(BEGIN) + len(BEGIN): text.index(END)]
+    assert "| 24.75 studio |" in section and "| 37.67 |" in section and "tracking skipped" in section
+    assert json.dumps(real.to_dict(), allow_nan=True)
+
+
+def test_benchmark_paper_realistic_options(capsys: pytest.CaptureFixture[str]) -> None:
+    assert run(["benchmark", "paper", "--realistic-motions", "moonwalk"]) == 2
+    assert "unknown motions moonwalk" in capsys.readouterr().err

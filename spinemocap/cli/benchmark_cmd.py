@@ -28,9 +28,24 @@ def paper(
              "plots into its img/ folder.")] = None,
     reuse: Annotated[bool, typer.Option("--reuse/--rerender", help="Reuse captures made with the same settings.")
                      ] = True,
+    realistic: Annotated[bool, typer.Option(
+        "--realistic/--no-realistic", help="Also the anny-body experiments: MoSh with a body model, planes, tape.")
+                         ] = True,
+    realistic_motions: Annotated[str, typer.Option(help="Comma-separated motions of the anny captures.")
+                                 ] = "forward-bend,extension",
+    realistic_frames: Annotated[int, typer.Option(help="Frames per anny capture.")] = 20,
+    realistic_rate_hz: Annotated[float, typer.Option(help="Frame rate of the anny captures (spans the motion).")
+                                 ] = 10.0,
+    mosh_frames: Annotated[int, typer.Option(help="Frames the MoSh-style fit uses, evenly spaced.")] = 5,
+    mosh_adam: Annotated[int, typer.Option(help="Adam iterations of the MoSh-style fit.")] = 120,
+    mosh_lbfgs: Annotated[int, typer.Option(help="L-BFGS iterations of the MoSh-style fit.")] = 30,
 ) -> None:
     """Occlusion table, 1/2/3-plane baselines, MoSh-style fit and ours, beside the paper's numbers."""
     from spinemocap.compare.paper import run_paper_benchmark
+    from spinemocap.compare.paper_realistic import BEGIN as REAL_BEGIN
+    from spinemocap.compare.paper_realistic import END as REAL_END
+    from spinemocap.compare.paper_realistic import SECTION as REAL_SECTION
+    from spinemocap.compare.paper_realistic import markdown_realistic
     from spinemocap.compare.tables import (
         IMG_TIME,
         IMG_VIS,
@@ -48,8 +63,21 @@ def paper(
     t0 = time.perf_counter()
     config_values = {"mrf": mrf} if mrf else {}
     names = tuple(o.strip() for o in occlusion.split(",") if o.strip())
+    real = None
+    if realistic:
+        from spinemocap.errors import UsageError
+        from spinemocap.synth import MOTIONS
+
+        motions = tuple(m.strip() for m in realistic_motions.split(",") if m.strip())
+        unknown = [m for m in motions if m not in MOTIONS]
+        if unknown or not motions:
+            raise UsageError(f"unknown motions {', '.join(unknown) or '(none)'}; choose from: {', '.join(MOTIONS)}")
+        if realistic_frames < 1 or mosh_frames < 1 or realistic_rate_hz <= 0 or min(mosh_adam, mosh_lbfgs) < 0:
+            raise UsageError("--realistic-frames, --mosh-frames and the rate must be positive, iterations >= 0")
+        real = {"motions": motions, "n_frames": realistic_frames, "rate_hz": realistic_rate_hz,
+                "mosh_frames": mosh_frames, "adam_iterations": mosh_adam, "lbfgs_iterations": mosh_lbfgs}
     results = run_paper_benchmark(work, preset=preset, n_frames=frames, seed=seed, motion=motion, occlusion=names,
-                                  track=track, config_values=config_values, reuse=reuse,
+                                  track=track, config_values=config_values, reuse=reuse, realistic=real,
                                   progress=lambda msg: typer.echo(f"… {msg}", err=True))
     image_dir = (docs.parent / "img") if docs is not None else (work / "img")
     plot_error_over_time(results, image_dir / IMG_TIME)
@@ -57,11 +85,22 @@ def paper(
     command = (f"spinemocap benchmark paper --frames {frames} --preset {preset} --motion {motion} --seed {seed}"
                + ("" if track else " --no-track") + (f" --mrf {mrf}" if mrf else ""))
     text = markdown(results, image_dir="img", command=command)
+    real_text = ""
+    if realistic:
+        real_command = (f"spinemocap benchmark paper --realistic-motions {realistic_motions} --realistic-frames "
+                        f"{realistic_frames} --realistic-rate-hz {realistic_rate_hz:g} --mosh-frames {mosh_frames} "
+                        f"--mosh-adam {mosh_adam} --mosh-lbfgs {mosh_lbfgs} --seed {seed}")
+        real_text = markdown_realistic(results.realistic, command=real_command)
     typer.echo(text)
+    if real_text:
+        typer.echo(f"{REAL_SECTION}\n\n{real_text}")
     write_text_atomic(work / "paper_results.json", json.dumps(results.to_dict(), indent=2, allow_nan=True))
-    write_text_atomic(work / "paper_tables.md", text)
+    write_text_atomic(work / "paper_tables.md", text + (f"\n{REAL_SECTION}\n\n{real_text}" if real_text else ""))
     if docs is not None:
         write_docs_section(docs, text)
+        if real_text:
+            write_docs_section(docs, real_text, begin=REAL_BEGIN, end=REAL_END, heading=REAL_SECTION,
+                               intro="Regenerate with `spinemocap benchmark paper --docs docs/benchmarks.md`.")
         typer.echo(f"wrote the tables into {docs} and plots into {image_dir}")
     typer.echo(f"wrote {work / 'paper_results.json'} and {work / 'paper_tables.md'} "
                f"({time.perf_counter() - t0:.0f} s)")

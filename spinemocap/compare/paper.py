@@ -66,6 +66,8 @@ class PaperResults:
     mesh_self_check_max_mm: float
     seconds_total: float
     timings_s: dict[str, float] = field(default_factory=dict)
+    realistic: tuple[Any, ...] = ()
+    """:class:`~spinemocap.compare.paper_realistic.RealisticRun` per motion (anny bodies)."""
 
     def run(self, occluders: str) -> OcclusionRun | None:
         return next((r for r in self.occlusion if r.occluders == occluders), None)
@@ -79,7 +81,8 @@ class PaperResults:
                          "failed_frames": r.failed_frames, "render_s": r.render_s, "track_s": r.track_s})
         return {"settings": self.settings, "occlusion": runs, "planes": [p.to_dict() for p in self.planes],
                 "mosh_style": [m.to_dict() for m in self.mosh], "mesh_self_check_max_mm": self.mesh_self_check_max_mm,
-                "seconds_total": self.seconds_total, "timings_s": self.timings_s}
+                "seconds_total": self.seconds_total, "timings_s": self.timings_s,
+                "realistic": [r.to_dict() for r in self.realistic]}
 
 
 def _capture_matches(session: Path, wanted: dict[str, Any], n_frames: int) -> bool:
@@ -139,12 +142,18 @@ def run_paper_benchmark(work_dir: str | Path, *, preset: str = "small", n_frames
                         motion: str = "hip-circles", occlusion: tuple[str, ...] = OCCLUSION_PRESETS,
                         track: bool = True, config_values: dict[str, Any] | None = None, reuse: bool = True,
                         lateral_mm: float = 40.0, n_markers: int = 12, soft_tissue_mm: tuple[float, ...] = (0.0, 10.0),
-                        progress: ProgressFn | None = None) -> PaperResults:
+                        realistic: dict[str, Any] | None = None, progress: ProgressFn | None = None) -> PaperResults:
     """Run every experiment of the paper's tables on synthetic captures under ``work_dir``.
 
     Captures are reused when ``work_dir/<occlusion>/`` already holds one made with the same
-    settings (``reuse``); tracks are always recomputed.
+    settings (``reuse``); tracks are always recomputed. ``realistic`` (keyword arguments of
+    :func:`~spinemocap.compare.paper_realistic.run_realistic`, or None to skip) adds the
+    body-model MoSh fit and the planes on anny captures.
     """
+    if realistic is not None:
+        from spinemocap.synth.anny_body import import_before_rendering
+
+        import_before_rendering()  # anny must load before the first OpenGL render of the process
     say = progress or (lambda _msg: None)
     t_start = time.perf_counter()
     work = Path(work_dir)
@@ -202,5 +211,14 @@ def run_paper_benchmark(work_dir: str | Path, *, preset: str = "small", n_frames
                 "track": track, "config": dict(config_values or {}), "lateral_mm": lateral_mm,
                 "markers": n_markers, "soft_tissue_mm": list(soft_tissue_mm), "dots": len(gt.labels),
                 "cameras": len(gt.camera_names), "layout": gt.meta.layout_name, "rate_hz": gt.rate_hz}
+    realistic_runs: tuple[Any, ...] = ()
+    if realistic is not None:
+        from spinemocap.compare.paper_realistic import run_realistic
+
+        t0 = time.perf_counter()
+        realistic_runs = run_realistic(work, preset=preset, seed=seed, track=track, config_values=config_values,
+                                       reuse=reuse, lateral_mm=lateral_mm, progress=say, **realistic)
+        timings["realistic"] = time.perf_counter() - t0
+        settings["realistic"] = dict(realistic)
     return PaperResults(settings, tuple(runs), planes, mosh, float(np.nanmax(self_check.distances_mm)),
-                        time.perf_counter() - t_start, timings)
+                        time.perf_counter() - t_start, timings, realistic_runs)

@@ -89,7 +89,8 @@ def markdown(results: PaperResults, *, image_dir: str = "img", command: str = ""
     for m in results.mosh:
         d = m.to_dict()
         sta = d["soft_tissue_mm"]
-        lines.append(f"| MoSh-style: smooth body fit (rigid + degree-{d['degree']} field) to {d['markers']} sparse "
+        lines.append(f"| MoSh-style *emulation* (secondary; the body-model fit is in the realistic-body table): "
+                     f"smooth fit (rigid + degree-{d['degree']} field) to {d['markers']} sparse "
                      f"markers ({d['noise_mm']:g} mm noise{f', {sta:g} mm soft-tissue sliding' if sta else ''}), tape "
                      f"registered on it | mean dot error (p95 {d['p95_mm']:.2f}) | {PAPER_STUDIO_MM['mosh']:.2f}* | "
                      f"{d['mean_mm']:.2f} |")
@@ -98,7 +99,8 @@ def markdown(results: PaperResults, *, image_dir: str = "img", command: str = ""
         "n/a (no studio recording) |",
         "",
         "\\* the paper's MoSh number is a studio measurement of the real MoSh (SMPL body fit to Vicon markers); "
-        "the row here is the emulation described in `docs/comparisons.md`, on the synthetic capture.",
+        "the emulation rows here are the smooth-field stand-in described in `docs/comparisons.md`, on the "
+        "procedural capture; the MoSh-style fit with a real body model (anny) is in the realistic-body table.",
         f"Mesh self-check: the generator's own mesh carries the true dots (registered on frame 0) to every frame "
         f"within {results.mesh_self_check_max_mm:.5f} mm (max).",
         "",
