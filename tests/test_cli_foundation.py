@@ -52,7 +52,7 @@ def test_plugins_lists_every_kind_with_sources() -> None:
     result = runner.invoke(app, ["plugins"])
     assert result.exit_code == 0, result.output
     lines = result.output.splitlines()
-    assert [line[:-1] for line in lines if not line.startswith(" ")] == list(KINDS)  # all seven kinds
+    assert [line[:-1] for line in lines if not line.startswith(" ")] == list(KINDS)  # all eight kinds
     assert any(line.split()[:4] == ["kinesio-5cm", "built-in", "(spinemocap_layouts)", "available"] for line in lines)
     assert any(line.split()[:2] == ["anipose-toml", "built-in"] for line in lines)
 

@@ -95,7 +95,7 @@ def ep(name: str, module: str) -> EntryPoint:
 def test_builtins_register_every_kind(fake_entry_points: list[EntryPoint]) -> None:
     registry = Registry.load()
     assert tuple(registry.kinds()) == KINDS
-    assert len(KINDS) == 7 and len(hookspecs.HOOK_NAMES) == 7
+    assert len(KINDS) == 8 and len(hookspecs.HOOK_NAMES) == 8
     assert "kinesio-5cm" in registry.layouts and "anipose-toml" in registry.calibration_readers
     entry = registry.layouts.entry("kinesio-5cm")
     assert entry.available and entry.source == "built-in (spinemocap_layouts)"
