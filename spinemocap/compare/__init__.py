@@ -6,8 +6,12 @@
   or SMPL parameters (optional);
 * :mod:`~spinemocap.compare.mesh_compare` — tracked dots against mesh-implied dots;
 * :mod:`~spinemocap.compare.planes` — the 1/2/3-plane baselines (one-sided Hausdorff);
-* :mod:`~spinemocap.compare.mosh` — a MoSh-style body fit to sparse markers, emulated;
-* :mod:`~spinemocap.compare.paper` and :mod:`~spinemocap.compare.tables` — the paper's tables.
+* :mod:`~spinemocap.compare.body_model`, :mod:`~spinemocap.compare.markers`,
+  :mod:`~spinemocap.compare.mosh_fit` — the MoSh-style fit of a body model (plugin kind
+  ``body_model``: anny, smplx) to torso markers, the tape carried by it;
+* :mod:`~spinemocap.compare.mosh` — the older emulation (a smooth field on the true mesh), secondary;
+* :mod:`~spinemocap.compare.paper`, :mod:`~spinemocap.compare.paper_realistic` and
+  :mod:`~spinemocap.compare.tables` — the paper's tables (procedural and anny captures).
 """
 
 from spinemocap.compare.mesh_compare import MeshComparison, compare_with_mesh, register_dots
