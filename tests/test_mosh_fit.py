@@ -199,7 +199,7 @@ def test_benchmark_paper_realistic_section(tmp_path: Path) -> None:
                          adam_iterations=20, lbfgs_iterations=5)
     (real,) = runs
     assert real.timings_s["render"] == 0.0  # reused
-    assert len(real.mosh) == 2 and len(real.planes) == 3 and real.ours is None
+    assert len(real.mosh) == 2 and len(real.planes) == 6 and real.ours is None
     assert all(np.isfinite(m.overall.mean_mm) and np.isfinite(m.fit.marker_rms_mm).all() for m in real.mosh)
     assert all(np.isfinite(p.hausdorff_mm).all() for p in real.planes)
     assert "soft-tissue" in real.mosh[1].markers_source

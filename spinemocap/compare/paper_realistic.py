@@ -6,9 +6,11 @@ reused) into ``WORK/anny-<motion>/`` at a low frame rate so that its frames span
 (default 20 frames at 10 Hz: 2 s of the 3–3.6 s bend), tracked with the full pipeline and
 evaluated; on its ground truth run
 
-* the plane baselines with keypoints as the paper places them (as assumed here: pairs on the skin
-  ±40 mm beside the tape's centre line at its first and last rows and evenly between,
-  :func:`~spinemocap.compare.planes.keypoints_from_mesh`), one-sided Hausdorff of the true dots;
+* the plane baselines with keypoints as the paper places them, under two stated assumptions
+  (pairs at the tape's first and last rows and evenly between: on the skin ±40 mm beside the
+  tape's centre line, judged against the patches, :func:`~spinemocap.compare.planes.keypoints_from_mesh`;
+  or the rows' outermost dots, judged against the infinite planes,
+  :func:`~spinemocap.compare.planes.keypoints_from_dots`), one-sided Hausdorff of the true dots;
 * the MoSh-style fit (:mod:`spinemocap.compare.mosh_fit`, body model ``anny``) on
   ``mosh_frames`` evenly spaced frames, markers from the true body surface with 1 mm noise, and
   again with 10 mm soft-tissue sliding; the tape's own error on the same frames beside it.
@@ -131,6 +133,9 @@ def run_realistic(work_dir: str | Path, *, preset: str = "small", n_frames: int 
                                                                              lateral_mm=lateral_mm),
                                       keypoint_source=f"skin, ±{lateral_mm:g} mm beside the tape")
                        for n in PLANE_COUNTS)
+        planes += tuple(plane_baseline(frames, gt.dots_m, keypoints_from_dots(gt.dots_m, layout, n),
+                                       keypoint_source="the tape's outermost dots", bounded=False)
+                        for n in PLANE_COUNTS)
         timings["planes"] = time.perf_counter() - t0
         rows = np.unique(np.rint(np.linspace(0, gt.n_frames - 1, min(mosh_frames, gt.n_frames))).astype(np.int64))
         tape = None
@@ -189,8 +194,9 @@ def markdown_realistic(runs: tuple[RealisticRun, ...], *, command: str = "") -> 
                          f"{PAPER_MOSH_MM:.2f} studio | {_mm(o.mean_mm)} |")
         for p in r.planes:
             d = p.to_dict()
+            kind = "patches" if p.bounded else "infinite planes"
             lines.append(f"| {r.motion} | {p.n_planes} plane{'s' if p.n_planes > 1 else ''} through {d['keypoints']} "
-                         f"keypoints ({p.keypoint_source}) | one-sided Hausdorff, true dots → patches, mean over "
+                         f"keypoints ({p.keypoint_source}) | one-sided Hausdorff, true dots → {kind}, mean over "
                          f"frames (max {d['hausdorff_max_mm']:.2f}; mean dot distance {d['mean_distance_mm']:.2f}) | "
                          f"{PAPER_PLANES_MM[p.n_planes]:.2f} | {d['hausdorff_mean_mm']:.2f} |")
     lines += [
@@ -205,8 +211,12 @@ def markdown_realistic(runs: tuple[RealisticRun, ...], *, command: str = "") -> 
         "(no local changes); marker placement is fixed by the landmark rules, not estimated as in MoSh.",
         "* **Tape**: the tape is tracked on the capture's renders with the default pipeline; the paper's 4.12 mm "
         "is against manual annotations in the studio, its 5.55 mm on its own synthetic renders.",
-        "* **Planes**: the paper does not say where its keypoints sat; the assumption here is pairs on the skin "
-        "±40 mm beside the tape at its first and last rows and evenly between (docs/comparisons.md). The 9-row "
-        "tape spans 176 mm of the back; on a longer tape or a deeper bend the planes' error grows.",
+        "* **Planes**: the paper does not say where its keypoints sat; assumed here: pairs at the tape's first and "
+        "last rows and evenly between, either on the skin ±40 mm beside the tape's centre line (patches) or the "
+        "rows' outermost dots (infinite planes) (docs/comparisons.md). With keypoints beside the tape the back's "
+        "curvature *across* the tape (the spine line against the chord between the pair) sets a floor that more "
+        "planes along the spine cannot lower; with the outermost dots the along-spine bending shows the 1 → 2 → 3 "
+        "trend. The 9-row tape spans 176 mm of the back; on a longer tape or a deeper bend the errors grow "
+        "(the paper's sequence and tape length are not reproduced).",
     ]
     return "\n".join(lines) + "\n"
