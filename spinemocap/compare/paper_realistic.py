@@ -35,6 +35,7 @@ from spinemocap.compare.mosh_fit import MoshFitResult
 from spinemocap.compare.planes import (
     PLANE_COUNTS,
     PlaneBaseline,
+    keypoints_from_dots,
     keypoints_from_mesh,
     plane_baseline,
 )
