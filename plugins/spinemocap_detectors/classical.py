@@ -35,6 +35,7 @@ from numpy.typing import NDArray
 
 from spinemocap.api import InputError
 from spinemocap_detectors._morphology import disc, enclosed_holes, fill_holes, hole_labels, u8
+from spinemocap_detectors._noise import denoised
 from spinemocap_detectors._perforations import (
     Perforations,
     find_perforations,
@@ -140,7 +141,8 @@ class ClassicalTapeDetector:
 
     def fit(self, images: Sequence[Image], masks: Sequence[Mask], **options: float) -> ClassicalTapeDetector:
         """A detector with a colour model learned from ``images`` and their tape ``masks``."""
-        return self.with_colour(fit_histogram_lut(images, masks, **options))  # type: ignore[arg-type]
+        quiet = [denoised(check_image(image)) for image in images]
+        return self.with_colour(fit_histogram_lut(quiet, masks, **options))  # type: ignore[arg-type]
 
     def learn(self, images: Sequence[Image], **options: float) -> ClassicalTapeDetector:
         """A detector with a colour model learned without labels from ``images`` (a few frames of
@@ -188,7 +190,8 @@ class ClassicalTapeDetector:
     def _coverage(self, images: Sequence[Image]) -> float:
         """Mean share of the pixels of ``images`` that the colour model calls tape (every 4th pixel)."""
         assert self.colour is not None
-        return float(np.mean([self.colour.classify(np.asarray(image)[::4, ::4]).mean() for image in images]))
+        return float(np.mean([self.colour.classify(denoised(check_image(image))[::4, ::4]).mean()
+                              for image in images]))
 
     def train(self, data: Sequence[Path], out: Path, *, max_frames: int | None = 10,
               load_progress: Callable[[str, int, int], None] | None = None, **_: object) -> TrainReport:
@@ -228,7 +231,7 @@ class ClassicalTapeDetector:
                     masks.append(sample.mask)
         if not any(mask.any() for mask in masks):
             raise InputError("no tape in the training images (no mask has tape pixels)")
-        lut = fit_histogram_lut(images, masks, source=f"{len(images)} images of " + ", ".join(map(str, data)))
+        lut = fit_histogram_lut([denoised(check_image(image)) for image in images], masks, source=f"{len(images)} images of " + ", ".join(map(str, data)))
         save_colour_lut(out, lut)
         return TrainReport(epochs_done=1, stopped_by_time=False, elapsed_s=time.perf_counter() - t0, weights=out)
 
@@ -298,8 +301,9 @@ class ClassicalTapeDetector:
 
     def detect_with_evidence(self, image: NDArray[np.uint8]) -> tuple[Mask, int]:
         """The tape mask of ``image`` and, without a colour model, the evidence for its colour
-        (:meth:`auto_evidence`; 0 when nothing was found, or with a colour model)."""
-        image = check_image(image)
+        (:meth:`auto_evidence`; 0 when nothing was found, or with a colour model). A noisy image is
+        smoothed first (:mod:`._noise`)."""
+        image = denoised(check_image(image))
         h, w = image.shape[:2]
         out = np.zeros((h, w), dtype=bool)
         scale = self.scale if self.scale is not None else max(1, round(max(h, w) / 612))

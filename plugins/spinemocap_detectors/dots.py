@@ -63,6 +63,7 @@ from numpy.typing import NDArray
 from spinemocap.api import Dots2D
 from spinemocap_detectors._dot_arcs import ArcHoles, find_arc_holes, reference_shapes
 from spinemocap_detectors._morphology import disc
+from spinemocap_detectors._noise import blur_for, noise_sigma, smoothed
 from spinemocap_detectors.classical import check_image
 
 FloatArray = NDArray[np.float64]
@@ -129,7 +130,8 @@ class CentroidDotDetector:
         pad = self.window_px + 2 + (self.arc_margin_px if self.arcs else 0)
         x0, y0 = max(0, x - pad), max(0, y - pad)
         x1, y1 = min(image.shape[1], x + w + pad), min(image.shape[0], y + h + pad)
-        dots = self._detect_roi(image[y0:y1, x0:x1], np.ascontiguousarray(mask_u8[y0:y1, x0:x1]))
+        roi = smoothed(np.ascontiguousarray(image[y0:y1, x0:x1]), blur_for(noise_sigma(image)))
+        dots = self._detect_roi(roi, np.ascontiguousarray(mask_u8[y0:y1, x0:x1]))
         if len(dots) == 0:
             return dots
         return Dots2D(dots.centres_px + np.array([x0, y0], float), dots.diameter_px, dots.score)

@@ -1,0 +1,66 @@
+"""Image noise: its level, and smoothing to a target level before colour classification.
+
+Both detectors classify single pixels (tape or not; hole coverage), so their decisions degrade
+when the sensor's noise approaches the colour differences they separate. A Gaussian blur of
+``σ_b`` pixels divides white noise by ``2 √π σ_b`` and — being symmetric — leaves the centroid of
+an isolated hole where it was, so the image is smoothed just enough to bring its noise down to
+``target`` (docs/detection.md, "Noise").
+
+The level is Immerkær's estimate made robust: the response of the 3×3 kernel
+``[[1, −2, 1], [−2, 4, −2], [1, −2, 1]]`` (zero on any locally linear image) has a standard
+deviation of 6 σ on white noise of σ; σ is taken from the median absolute response (× 1.4826),
+over unclipped pixels (all of a 3×3 neighbourhood within 3…252) of 32 bands of rows spread over
+the image, so it costs a few milliseconds on any image size, and edges (a minority) do not bias it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+KERNEL = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
+TARGET_NOISE = 2.5
+"""Noise (8-bit units, per channel) the detectors work at; images noisier than this are smoothed."""
+MIN_BLUR_PX = 0.5
+"""Smaller blurs are not applied (they change nothing a detector sees)."""
+MAX_BLUR_PX = 2.0
+"""The blur never exceeds this: beyond it the holes themselves would be washed out."""
+
+
+def noise_sigma(image: NDArray[np.uint8], *, bands: int = 32) -> float:
+    """Standard deviation of the pixel noise of ``image (H, W[, 3])`` uint8, 8-bit units (all channels)."""
+    array = np.asarray(image)
+    h, w = array.shape[:2]
+    if h < 3 or w < 3:
+        return 0.0
+    square = np.ones((3, 3), np.uint8)
+    responses = []
+    for top in np.unique(np.linspace(0, h - 3, min(bands, h - 2)).round().astype(int)).tolist():
+        band = array[top:top + 3]
+        response = cv2.filter2D(band.astype(np.float32), -1, KERNEL)[1, 1:-1]
+        low = cv2.erode(band, square)[1, 1:-1]
+        high = cv2.dilate(band, square)[1, 1:-1]
+        responses.append(np.abs(response[(low >= 3) & (high <= 252)]))
+    values = np.concatenate(responses)
+    return float(1.4826 * np.median(values) / 6.0) if len(values) else 0.0
+
+
+def blur_for(sigma_noise: float, *, target: float = TARGET_NOISE) -> float:
+    """The Gaussian blur, px, that brings white noise of ``sigma_noise`` down to ``target`` (0: none needed)."""
+    blur = sigma_noise / (2.0 * math.sqrt(math.pi) * target) if target > 0 else 0.0
+    return 0.0 if blur < MIN_BLUR_PX else min(blur, MAX_BLUR_PX)
+
+
+def smoothed(image: NDArray[np.uint8], blur_px: float) -> NDArray[np.uint8]:
+    """``image`` blurred by a Gaussian of ``blur_px`` (itself when 0)."""
+    if blur_px <= 0:
+        return image
+    return np.ascontiguousarray(cv2.GaussianBlur(image, (0, 0), blur_px, borderType=cv2.BORDER_REFLECT))
+
+
+def denoised(image: NDArray[np.uint8], *, target: float = TARGET_NOISE) -> NDArray[np.uint8]:
+    """``image`` smoothed just enough for its noise to reach ``target`` (itself when already quieter)."""
+    return smoothed(image, blur_for(noise_sigma(image), target=target))
