@@ -221,6 +221,45 @@ def residual_mm_of(fit: TapeFit, rig: Rig) -> NDArray[np.float64]:
     return np.asarray(fit.residual_px * scale * 1000.0, dtype=float)
 
 
+def run_frame(pipeline: FramePipeline, index: int, images: Sequence[Image], previous: TapeFit | None) -> FrameResult:
+    """:meth:`FramePipeline.run`, with any error but a misconfiguration recorded as the frame's failure."""
+    try:
+        return pipeline.run(index, images, previous)
+    except (PluginError, ConfigError):
+        raise  # the whole run is misconfigured: stop at once
+    except SpinemocapError as exc:
+        return FrameResult(index, None, f"{type(exc).__name__}: {exc}")
+    except Exception as exc:  # a bug in one frame must not lose the run; debug re-raises
+        if os.environ.get("SPINEMOCAP_DEBUG") == "1":
+            raise
+        return FrameResult(index, None, f"internal error ({type(exc).__name__}): {exc}")
+
+
+def _cold_started(result: FrameResult) -> bool:
+    """A frame fitted without a warm start (its template came from the search), or whose fit failed."""
+    if result.fit is None:
+        return result.reason == "model fit failed"
+    return result.fit.template_source == "search"
+
+
+def _refit_from_next(pipeline: FramePipeline, images: Sequence[Image], result: FrameResult,
+                     following: TapeFit | None) -> FrameResult:
+    """``result`` of a cold-started frame, or its refit warm-started from the next frame's fit when
+    that explains the frame better (a lower MRF2 energy, or a fit where there was none)."""
+    if following is None:
+        return result
+    again = run_frame(pipeline, result.frame, images, following)
+    if again.fit is None:
+        return result
+    energy = again.fit.energies.get("mrf2", np.inf)
+    if result.fit is not None and not energy < result.fit.energies.get("mrf2", np.inf):
+        return result
+    diagnostics = {**again.diagnostics, "refit_from_next": True}
+    timings = {k: again.timings_s.get(k, 0.0) + result.timings_s.get(k, 0.0)
+               for k in set(again.timings_s) | set(result.timings_s)}
+    return FrameResult(result.frame, again.fit, again.reason, diagnostics, timings)
+
+
 def track_chunk(session_path: str, config: TrackConfig, frames: Sequence[int], pipeline: FramePipeline,
                 on_frame: Callable[[FrameResult], None] | None = None) -> ChunkResult:
     """Track ``frames`` (contiguous work unit) of a session; warm-started within the chunk if temporal."""
@@ -235,21 +274,8 @@ def track_chunk(session_path: str, config: TrackConfig, frames: Sequence[int], p
         residual_px = np.full((t, n_dots), np.nan)
         residual_mm = np.full((t, n_dots), np.nan)
         records: list[dict[str, Any]] = []
-        previous: TapeFit | None = None
-        for row, (index, images) in enumerate(session.iter_frames(list(frames))):
-            if isinstance(images, FrameReadError):
-                result = FrameResult(index, None, f"unreadable frame: {images}")
-            else:
-                try:
-                    result = pipeline.run(index, images, previous if config.temporal else None)
-                except (PluginError, ConfigError):
-                    raise  # the whole run is misconfigured: stop at once
-                except SpinemocapError as exc:
-                    result = FrameResult(index, None, f"{type(exc).__name__}: {exc}")
-                except Exception as exc:  # a bug in one frame must not lose the run; debug re-raises
-                    if os.environ.get("SPINEMOCAP_DEBUG") == "1":
-                        raise
-                    result = FrameResult(index, None, f"internal error ({type(exc).__name__}): {exc}")
+
+        def commit(row: int, result: FrameResult) -> None:
             if result.fit is not None:
                 fit = result.fit
                 positions[row] = fit.positions_m
@@ -257,11 +283,30 @@ def track_chunk(session_path: str, config: TrackConfig, frames: Sequence[int], p
                 n_cams[row] = fit.n_cams
                 residual_px[row] = fit.residual_px
                 residual_mm[row] = residual_mm_of(fit, pipeline.rig)
-                previous = fit
-            records.append({"frame": int(index), "state": "ok" if result.ok else "failed", "reason": result.reason,
-                            "diagnostics": _plain(result.diagnostics),
+            records.append({"frame": int(result.frame), "state": "ok" if result.ok else "failed",
+                            "reason": result.reason, "diagnostics": _plain(result.diagnostics),
                             "timings_s": {k: float(v) for k, v in result.timings_s.items()}})
             if on_frame is not None:
                 on_frame(result)
+
+        previous: TapeFit | None = None
+        pending: tuple[int, Sequence[Image], FrameResult] | None = None  # a cold-started frame, refitted next
+        for row, (index, images) in enumerate(session.iter_frames(list(frames))):
+            if isinstance(images, FrameReadError):
+                result = FrameResult(index, None, f"unreadable frame: {images}")
+            else:
+                result = run_frame(pipeline, index, images, previous if config.temporal else None)
+            if pending is not None:
+                commit(pending[0], _refit_from_next(pipeline, pending[1], pending[2], result.fit))
+                pending = None
+            if config.temporal and config.backward_refit and not isinstance(images, FrameReadError) \
+                    and _cold_started(result):
+                pending = (row, tuple(np.array(image, copy=True) for image in images), result)
+            else:
+                commit(row, result)
+            if result.fit is not None:
+                previous = result.fit
+        if pending is not None:
+            commit(pending[0], pending[2])
         return ChunkResult(np.asarray(list(frames), dtype=np.int64), positions, status, n_cams, residual_px,
                            residual_mm, tuple(records))

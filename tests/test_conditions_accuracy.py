@@ -69,3 +69,70 @@ def test_striped_tape_holes_are_found_and_the_stripes_are_not(tmp_path: Path) ->
     assert seen >= 60
     assert found >= 0.8 * seen, (found, seen)
     assert spurious == 0
+
+
+def test_noise_level_is_measured_and_only_noisy_images_are_smoothed() -> None:
+    from spinemocap_detectors._noise import blur_for, noise_sigma
+
+    rng = np.random.default_rng(0)
+    yy, xx = np.mgrid[0:400, 0:600]
+    scene = np.stack([80 + 0.2 * xx, 120 + 0.1 * yy, 60 + 0.05 * (xx + yy)], axis=-1)  # smooth shading
+    scene[100:200, 200:300] += 60.0  # an edge: a minority of pixels
+    for sigma in (2.0, 8.0, 16.0):
+        noisy = np.clip(scene + rng.normal(0.0, sigma, scene.shape), 0, 255).astype(np.uint8)
+        assert noise_sigma(noisy) == pytest.approx(sigma, rel=0.15)
+    assert blur_for(1.7) == 0.0  # the renders' own noise: untouched
+    assert blur_for(8.65) == pytest.approx(0.98, abs=0.02)  # noise × 4: σ 1 px
+
+
+def test_four_times_the_sensor_noise_still_tracks(tmp_path: Path) -> None:
+    from spinemocap.evaluation.conditions import _capture_kwargs, select_conditions
+
+    session = tmp_path / "noisy"
+    (condition,) = select_conditions(quick=False, only=("noise-x4",))
+    make_capture(session, n_frames=3, seed=0, **_capture_kwargs(condition.settings()))
+    result = track(session, tmp_path / "noisy.npz")
+    report = evaluate(result, session)
+    # before the noise-adaptive smoothing: every frame failed (the learned colour took in the
+    # noisy skin; ~160 spurious holes per camera)
+    assert len(result.failed_frames) == 0
+    assert report.completeness >= 0.99 and report.label_accuracy == 1.0
+    assert report.overall.mean_mm < 0.5  # measured 0.24 mm on 20 frames of the benchmark
+
+
+def test_a_cold_started_first_frame_is_refitted_from_the_next(tmp_path: Path) -> None:
+    from spinemocap.evaluation.conditions import _capture_kwargs, select_conditions
+
+    session = tmp_path / "relief"
+    (condition,) = select_conditions(quick=False, only=("reference-relief",))  # furrow 9 mm
+    make_capture(session, n_frames=3, seed=0, **_capture_kwargs(condition.settings()))
+    gt = load_ground_truth(session)
+
+    def worst_mm(result: object) -> float:
+        error = np.linalg.norm(result.positions_m - gt.dots_m[result.frames], axis=-1)  # type: ignore[attr-defined]
+        return float(np.nanmax(error)) * 1000.0
+
+    once = track(session, tmp_path / "once.npz", backward_refit=False)
+    again = track(session, tmp_path / "again.npz")
+    # frame 0's template search puts the relief's tape a row off (14.4 mm); frame 1, warm-started,
+    # is right, and frame 0 refitted from it has a lower MRF2 energy
+    assert worst_mm(once) > 5.0
+    assert worst_mm(again) < 3.0
+    assert evaluate(again, session).label_accuracy == 1.0
+
+
+def test_dots_seen_by_four_cameras_sit_on_a_relieved_back(tmp_path: Path) -> None:
+    from spinemocap.evaluation.conditions import _capture_kwargs, select_conditions
+
+    session = tmp_path / "furrow"
+    (condition,) = select_conditions(quick=False, only=("reference-relief",))
+    make_capture(session, n_frames=3, seed=0, **_capture_kwargs({**condition.settings(), "furrow_mm": 6.0}))
+    gt = load_ground_truth(session)
+    result = track(session, tmp_path / "furrow.npz")
+    error_mm = (result.positions_m - gt.dots_m[result.frames]) * 1000.0
+    along = np.sum(error_mm * gt.normals[result.frames], axis=-1)  # signed, along the true normal
+    four = (result.n_cams >= 4) & np.isfinite(along)
+    assert four.sum() >= 30
+    # the issue's bound; measured +0.00 mm on 4 frames (+0.17 mm inward with a 9 mm furrow; dots
+    # seen by 2–3 cameras, mostly on the furrow's far wall in oblique views, sit 0.4–0.8 mm inside)
+    assert abs(float(np.mean(along[four]))) <= 0.1
