@@ -150,6 +150,8 @@ class Session:
             raise SessionError("session folder not found", path=self.path)
         calib_path = Path(calibration) if calibration is not None else self.path / "calibration.toml"
         if not calib_path.is_file():
+            if calibration is not None:  # the file the user named, not the session's own
+                raise SessionError("calibration file not found (given with --calibration)", path=calib_path)
             raise SessionError("missing calibration.toml (the session's camera calibration)", path=self.path)
         rig = read_calibration(calib_path, translation_unit=translation_unit)  # type: ignore[arg-type]
         self.calibration_path = calib_path
