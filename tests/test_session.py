@@ -119,6 +119,16 @@ def test_corrupt_frame_is_reported_for_that_frame_only(tmp_path: Path) -> None:
         assert not isinstance(results[0], FrameReadError) and not isinstance(results[2], FrameReadError)
 
 
+def test_one_image_of_another_size_fails_its_frame_only(tmp_path: Path) -> None:
+    make_session(tmp_path)
+    cv2.imwrite(str(tmp_path / "images" / "cam2" / "000002.png"), np.zeros((40, 64, 3), np.uint8))
+    with open_session(tmp_path) as session:
+        results = dict(session.iter_frames(range(3)))
+        assert isinstance(results[2], FrameReadError)
+        assert "000002.png: image is 64×40 px, the calibration's camera 'cam2' is 64×48" in str(results[2])
+        assert not isinstance(results[0], FrameReadError) and not isinstance(results[1], FrameReadError)
+
+
 def test_camera_subset_and_unknown_camera(tmp_path: Path) -> None:
     make_session(tmp_path)
     with open_session(tmp_path, cameras=["cam3", "cam1"]) as session:

@@ -244,7 +244,13 @@ class Session:
         """RGB images ``(H, W, 3)`` of every camera for session frame ``index``."""
         if not 0 <= index < self.n_frames:
             raise SessionError(f"frame {index} is outside 0..{self.n_frames - 1}", path=self.path)
-        return tuple(source.read(index) for source in self._sources)
+        images = tuple(source.read(index) for source in self._sources)
+        for cam, source, image in zip(self.rig, self._sources, images, strict=True):
+            if image.shape[1::-1] != tuple(cam.size_px):  # one image of another size fails its frame only
+                where = source.files[index] if isinstance(source, _ImageFolder) else source.path
+                raise FrameReadError(f"image is {image.shape[1]}×{image.shape[0]} px, the calibration's camera "
+                                     f"{cam.name!r} is {cam.size_px[0]}×{cam.size_px[1]}", path=where)
+        return images
 
     def iter_frames(self, frames: Sequence[int]) -> Iterator[tuple[int, tuple[Image, ...] | FrameReadError]]:
         """Stream ``(index, images)`` — or ``(index, error)`` for a frame that cannot be read."""
