@@ -146,6 +146,8 @@ CASES: list[Case] = [
      False),
     ("export --opensim a foreign folder", lambda c, t, d: ["export", str(t), "--opensim", str(c)], 13,
      "not an earlier output", False),
+    ("export --c3d where no file can be made",  # /proc refuses new files whatever the permissions say
+     lambda c, t, d: ["export", str(t), "--c3d", "/proc/x.c3d"], 13, "/proc/x.c3d: cannot write here", False),
     ("export --c3d X --trc X", lambda c, t, d: ["export", str(t), "--c3d", str(d / "x"), "--trc", str(d / "x")], 13,
      "same path", False),
     ("export --exporter inside --opensim",

@@ -73,12 +73,26 @@ def fsync_path(path: Path) -> None:
 
 
 @contextmanager
+def _writable(target: Path) -> Iterator[None]:
+    """Turn an OS error while making the temporary beside ``target`` into an :class:`OutputError` naming it
+    (a folder that refuses new files although its permissions allow them: /proc, a full disk, …)."""
+    try:
+        yield
+    except OSError as exc:
+        from spinemocap.errors import OutputError
+
+        raise OutputError(f"cannot write here: {exc.strerror or exc}", path=target) from None
+
+
+@contextmanager
 def atomic_path(target: str | Path) -> Iterator[Path]:
     """Yield a temporary path in the target's folder; on success it replaces ``target`` durably."""
     target = Path(target)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    _sweep_stale(target, (_FILE_SUFFIX,))
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.{os.getpid()}.", suffix=_FILE_SUFFIX, dir=target.parent)
+    with _writable(target):
+        target.parent.mkdir(parents=True, exist_ok=True)
+        _sweep_stale(target, (_FILE_SUFFIX,))
+        fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.{os.getpid()}.", suffix=_FILE_SUFFIX,
+                                        dir=target.parent)
     os.close(fd)
     tmp = Path(tmp_name)
     # mkstemp makes the file 0600; give the result the mode a plain open() would (0666 & ~umask).
@@ -101,9 +115,11 @@ def atomic_dir(target: str | Path) -> Iterator[Path]:
     old and new files, no empty folder.
     """
     target = Path(target)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    _sweep_stale(target, _DIR_SUFFIXES)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.{os.getpid()}.", suffix=_DIR_SUFFIXES[0], dir=target.parent))
+    with _writable(target):
+        target.parent.mkdir(parents=True, exist_ok=True)
+        _sweep_stale(target, _DIR_SUFFIXES)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.{os.getpid()}.", suffix=_DIR_SUFFIXES[0],
+                                    dir=target.parent))
     os.chmod(tmp, 0o777 & ~_umask())
     try:
         yield tmp
