@@ -138,12 +138,12 @@ def test_bad_layout_file_names_the_file_and_key(tmp_path: Path, capsys: pytest.C
     assert capsys.readouterr().err == f"error: {path}: unknown units 'furlong'; choose one of: mm, cm, m\n"
 
 
-def test_unwritable_png_is_a_usage_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_unwritable_png_is_an_output_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     blocker = tmp_path / "file"
     blocker.write_text("not a folder")
-    assert run(["layouts", "kinesio-5cm", "--png", str(blocker / "x.png")]) == EXIT_CODES["UsageError"]
+    assert run(["layouts", "kinesio-5cm", "--png", str(blocker / "x.png")]) == EXIT_CODES["OutputError"]
     err = capsys.readouterr().err
-    assert err.startswith(f"error: {blocker / 'x.png'}: cannot write the PNG") and err.count("\n") == 1
+    assert err.startswith(f"error: {blocker / 'x.png'}: cannot write") and err.count("\n") == 1
 
 
 def test_click_usage_errors_exit_2(capsys: pytest.CaptureFixture[str]) -> None:

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from spinemocap.errors import UsageError
+from spinemocap.errors import OutputError, UsageError
 from spinemocap.io.layout_file import resolve_layout
 from spinemocap.plugin.registry import Registry
 
@@ -43,7 +43,7 @@ def layouts(
         try:
             plot_layout(layout, png)
         except OSError as exc:
-            raise UsageError(f"cannot write the PNG: {exc.strerror or exc}", path=png) from None
+            raise OutputError(f"cannot write the PNG: {exc.strerror or exc}", path=png) from None
         typer.echo(f"wrote {png}")
 
 
