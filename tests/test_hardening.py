@@ -146,6 +146,8 @@ CASES: list[Case] = [
      False),
     ("export --opensim a foreign folder", lambda c, t, d: ["export", str(t), "--opensim", str(c)], 13,
      "not an earlier output", False),
+    ("export --c3d where no file can be made",  # /proc refuses new files whatever the permissions say
+     lambda c, t, d: ["export", str(t), "--c3d", "/proc/x.c3d"], 13, "/proc/x.c3d: cannot write here", False),
     ("export --c3d X --trc X", lambda c, t, d: ["export", str(t), "--c3d", str(d / "x"), "--trc", str(d / "x")], 13,
      "same path", False),
     ("export --exporter inside --opensim",
@@ -175,6 +177,9 @@ CASES: list[Case] = [
                       "--config", _config(d, '[dot_detector_options]\nmin_score = "x"')], 6, "min_score", False),
     ("chunk_frames = 0", lambda c, t, d: ["track", str(c), "--config", _config(d, "chunk_frames = 0")], 6,
      "chunk_frames", False),
+    ("--calibration missing.toml",
+     lambda c, t, d: ["track", str(c), "-o", str(d / "t.npz"), "--calibration", str(d / "missing.toml")], 7,
+     "missing.toml: calibration file not found", False),
     ("fx = 1e-300", lambda c, t, d: ["track", str(_calibration(c, d, _set("cam", "fx", 1e-300)))], 4, "fx", False),
     ("fx = 1e300", lambda c, t, d: ["track", str(_calibration(c, d, _set("cam", "fx", 1e300)))], 4, "fx", False),
     ("fx = -1000", lambda c, t, d: ["track", str(_calibration(c, d, _set("cam", "fx", -1000.0)))], 4, "fx", False),

@@ -4,8 +4,9 @@ In temporal mode the tape of each camera lies near where it was: :class:`RegionP
 each camera's last tape box (the bounding box of its mask) and its last motion, and predicts the
 next box — moved by that motion, grown by ``margin`` of its size and ``margin_px`` on each side.
 :func:`detect_frame_in_regions` runs the tape detector inside the predicted box (its
-``detect_region`` hook: the classical detector judges the crop as it would the whole image) and
-the dot detector inside the crop's mask. A camera falls back to the whole image when:
+``detect_region`` hook: the classical detector judges the crop as it would the whole image, its
+noise included) and the dot detector inside the crop's mask (given the whole image, whose noise it
+measures). A camera falls back to the whole image when:
 
 * it has no prediction (the chunk's first frame, a failed frame, every ``refresh_frames``);
 * the detector has no ``detect_region`` hook (or declines, e.g. without a colour model);
@@ -184,10 +185,11 @@ def _detect_in_box(image: Image, box: Box, region: object, dot_detector: DotDete
     if ((x0 > 0 and mx0 < e) or (y0 > 0 and my0 < e) or (x1 < w and mx1 > (x1 - x0) - e)
             or (y1 < h and my1 > (y1 - y0) - e)):
         return None  # the tape may go on outside the box
-    found = dot_detector.detect(np.ascontiguousarray(array[y0:y1, x0:x1]), crop_mask)
-    if len(found) == 0 or len(found) < p.min_dot_ratio * previous_dots:
-        return None
     mask = np.zeros((h, w), dtype=bool)
     mask[y0:y1, x0:x1] = crop_mask
-    shifted = Dots2D(found.centres_px + np.array([x0, y0], dtype=float), found.diameter_px, found.score)
-    return mask, shifted
+    # the whole image with the full-size mask: the dot detector works in the mask's box anyway, and
+    # measures what it needs of the whole image (its noise) as on the whole-image path
+    found = dot_detector.detect(array, mask)
+    if len(found) == 0 or len(found) < p.min_dot_ratio * previous_dots:
+        return None
+    return mask, found
