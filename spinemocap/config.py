@@ -112,9 +112,9 @@ class TrackConfig(BaseModel):
     fps: float | None = Field(None, gt=0, le=MAX_RATE_HZ, description="frame rate when the session does not state one")
     up_axis: str = Field("z", pattern=r"^-?[xyz]$")
     temporal: bool = Field(True, description="warm start from the previous frame; per-frame mode when false")
-    backward_refit: bool = Field(True, description="temporal mode: a frame fitted from a template search (a "
-                                 "chunk's first frame, one after a failure) or whose fit failed is fitted again "
-                                 "from the next frame's fit; the lower MRF2 energy wins")
+    backward_refit: bool = Field(True, description="temporal mode: a frame fitted from a template search or "
+                                 "whose fit failed is fitted again with the previous and the next frame's fit "
+                                 "forced as the template; the lowest MRF2 energy wins")
     chunk_frames: int = Field(50, ge=1, le=100_000,
                               description="frames per work unit; warm starts restart at chunk boundaries")
     max_gap_frames: int = Field(10, ge=0, description="fill gaps up to this many frames (temporal mode)")

@@ -52,6 +52,7 @@ class Implementations:
     dot_detector: DotDetector
     solver: LpSolver
     mrf: MrfVariant
+    warm_mrf: MrfVariant | None = None  # the same MRF variant taking any warm start (temporal refits)
 
 
 def _params(cls: type, options: dict[str, Any], what: str) -> Any:
@@ -75,11 +76,15 @@ class FramePipeline:
         self.dot_detector = implementations.dot_detector
         self.solver = implementations.solver
         self.mrf = implementations.mrf
+        self.warm_mrf = implementations.warm_mrf
         self.candidate_params = _params(CandidateParams, config.candidate_options, "candidate_options")
         edge_options = {**config.edge_options, **config.solver_options}
         self.edge_params = _params(EdgeParams, edge_options, "edge_options/solver_options")
 
-    def run(self, frame: int, images: Sequence[Image], previous: TapeFit | None = None) -> FrameResult:
+    def run(self, frame: int, images: Sequence[Image], previous: TapeFit | None = None, *,
+            force_warm: bool = False) -> FrameResult:
+        """Track one frame, warm-started from ``previous``; ``force_warm`` takes the previous fit as the
+        template even when it explains few of the frame's points (with ``warm_mrf``)."""
         from spinemocap.stages.candidates import triangulate_candidates
         from spinemocap.stages.detect import detect_frame
         from spinemocap.stages.edges import select_edges
@@ -110,7 +115,8 @@ class FramePipeline:
         t3 = t_gray
         problem = FitProblem(layout=self.layout, rig=self.rig, selection=selection, detections=detections,
                              images_gray=gray, masks=detections.masks, up_axis=self.config.up_axis)
-        fit = self.mrf.fit(problem, previous=previous)
+        mrf = self.warm_mrf if force_warm and self.warm_mrf is not None else self.mrf
+        fit = mrf.fit(problem, previous=previous)
         t4 = time.perf_counter()
         timings["fit"] = t4 - t3
         diagnostics["energies"] = energies_record(fit)
@@ -221,10 +227,11 @@ def residual_mm_of(fit: TapeFit, rig: Rig) -> NDArray[np.float64]:
     return np.asarray(fit.residual_px * scale * 1000.0, dtype=float)
 
 
-def run_frame(pipeline: FramePipeline, index: int, images: Sequence[Image], previous: TapeFit | None) -> FrameResult:
+def run_frame(pipeline: FramePipeline, index: int, images: Sequence[Image], previous: TapeFit | None, *,
+              force_warm: bool = False) -> FrameResult:
     """:meth:`FramePipeline.run`, with any error but a misconfiguration recorded as the frame's failure."""
     try:
-        return pipeline.run(index, images, previous)
+        return pipeline.run(index, images, previous, force_warm=force_warm)
     except (PluginError, ConfigError):
         raise  # the whole run is misconfigured: stop at once
     except SpinemocapError as exc:
@@ -242,19 +249,20 @@ def _cold_started(result: FrameResult) -> bool:
     return result.fit.template_source == "search"
 
 
-def _refit_from_next(pipeline: FramePipeline, images: Sequence[Image], result: FrameResult,
-                     following: TapeFit | None) -> FrameResult:
-    """``result`` of a cold-started frame, or its refit warm-started from the next frame's fit when
-    that explains the frame better (a lower MRF2 energy, or a fit where there was none)."""
-    if following is None:
+def _refit_from(pipeline: FramePipeline, images: Sequence[Image], result: FrameResult,
+               other: TapeFit | None, *, what: str) -> FrameResult:
+    """``result`` of a cold-started frame, or its refit with the warm start from ``other`` (a
+    neighbouring frame's fit) forced, when that explains the frame better (a lower MRF2 energy, or
+    a fit where there was none); ``what`` names the neighbour in the record."""
+    if other is None:
         return result
-    again = run_frame(pipeline, result.frame, images, following)
+    again = run_frame(pipeline, result.frame, images, other, force_warm=True)
     if again.fit is None:
         return result
     energy = again.fit.energies.get("mrf2", np.inf)
     if result.fit is not None and not energy < result.fit.energies.get("mrf2", np.inf):
         return result
-    diagnostics = {**again.diagnostics, "refit_from_next": True}
+    diagnostics = {**again.diagnostics, f"refit_from_{what}": True}
     timings = {k: again.timings_s.get(k, 0.0) + result.timings_s.get(k, 0.0)
                for k in set(again.timings_s) | set(result.timings_s)}
     return FrameResult(result.frame, again.fit, again.reason, diagnostics, timings)
@@ -296,8 +304,10 @@ def track_chunk(session_path: str, config: TrackConfig, frames: Sequence[int], p
                 result = FrameResult(index, None, f"unreadable frame: {images}")
             else:
                 result = run_frame(pipeline, index, images, previous if config.temporal else None)
+                if pipeline.warm_mrf is not None and previous is not None and _cold_started(result):
+                    result = _refit_from(pipeline, images, result, previous, what="previous")
             if pending is not None:
-                commit(pending[0], _refit_from_next(pipeline, pending[1], pending[2], result.fit))
+                commit(pending[0], _refit_from(pipeline, pending[1], pending[2], result.fit, what="next"))
                 pending = None
             if config.temporal and config.backward_refit and not isinstance(images, FrameReadError) \
                     and _cold_started(result):

@@ -175,8 +175,23 @@ def build_pipeline(config: TrackConfig, rig: Rig, layout: TapeLayout, registry: 
                             config.dot_detector_options, config.dot_detector),
         solver=_build("solver", registry.solvers.get(config.solver).factory, {}, config.solver),
         mrf=_build("MRF variant", registry.mrf_variants.get(config.mrf).factory, config.mrf_options, config.mrf),
+        warm_mrf=_warm_variant(config, registry),
     )
     return FramePipeline(config, rig, layout, implementations)
+
+
+def _warm_variant(config: TrackConfig, registry: Registry) -> Any:
+    """The configured MRF variant accepting any warm start (``template.warm_min_fraction = 0``), for
+    the temporal refits of cold-started frames; None in per-frame mode, without ``backward_refit``,
+    or for a variant without that option."""
+    if not (config.temporal and config.backward_refit):
+        return None
+    options = {**config.mrf_options}
+    options["template"] = {**options.get("template", {}), "warm_min_fraction": 0.0}
+    try:
+        return registry.mrf_variants.get(config.mrf).factory(**options)
+    except (TypeError, ValueError):
+        return None
 
 
 def _session_pipeline(session: str | Path, config: TrackConfig, registry: Registry, *,

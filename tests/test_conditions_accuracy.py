@@ -136,3 +136,28 @@ def test_dots_seen_by_four_cameras_sit_on_a_relieved_back(tmp_path: Path) -> Non
     # the bound; measured +0.00 mm on 4 frames (+0.17 mm inward with a 9 mm furrow; dots
     # seen by 2–3 cameras, mostly on the furrow's far wall in oblique views, sit 0.4–0.8 mm inside)
     assert abs(float(np.mean(along[four]))) <= 0.1
+
+
+def test_a_refused_warm_start_is_tried_again_from_the_previous_fit(tmp_path: Path) -> None:
+    from spinemocap.evaluation.conditions import _capture_kwargs, select_conditions
+    from spinemocap.io.track import read_track
+
+    session = tmp_path / "budget"
+    (condition,) = select_conditions(quick=False, only=("budget-lab",))  # 3 cameras, 1.5 Mbit/s, desync
+    make_capture(session, n_frames=20, seed=0, **_capture_kwargs(condition.settings()))
+    gt = load_ground_truth(session)
+    frames = {"start": 13, "stop": 20}
+
+    def worst_mm(result: object) -> list[float]:
+        error = np.linalg.norm(result.positions_m - gt.dots_m[result.frames], axis=-1)  # type: ignore[attr-defined]
+        return (np.nanmax(error, axis=1) * 1000.0).tolist()
+
+    once = worst_mm(track(session, tmp_path / "once.npz", backward_refit=False, frames=frames))
+    again_track = track(session, tmp_path / "again.npz", frames=frames)
+    again = worst_mm(again_track)
+    # frames 15 and 19 refuse the warm start (the previous fit explains < 70 % of their points) and
+    # their template search lands rows off: 22.0 and 8.8 mm; forced from the previous fit: < 0.5 mm
+    assert max(once) > 5.0
+    assert max(again) < 1.0, again
+    records = read_track(tmp_path / "again.npz").meta.frames
+    assert any(r.diagnostics.get("refit_from_previous") for r in records), [r.diagnostics for r in records]
