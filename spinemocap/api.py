@@ -106,6 +106,9 @@ _LAZY: dict[str, str] = {
     "export_opensim": "spinemocap.export.opensim.export",
     "Evaluation": "spinemocap.evaluation.tracks",
     "Progress": "spinemocap.tracking",
+    "BodyAxes": "spinemocap.compare.body_model",
+    "rotvec_to_matrix_torch": "spinemocap.compare.body_model",
+    "anny_model": "spinemocap.synth.anny_body",
 }
 
 __all__ = [

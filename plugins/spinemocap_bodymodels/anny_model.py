@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from spinemocap.compare.body_model import BodyAxes, rotvec_to_matrix_torch
+from spinemocap.api import BodyAxes, rotvec_to_matrix_torch
 
 FloatArray = NDArray[np.float64]
 PHENOTYPE = ("gender", "age", "muscle", "weight", "height", "proportions")
@@ -37,9 +37,9 @@ class AnnyBodyModel:
     pose_names = POSE_BONES
 
     def __init__(self) -> None:
-        from spinemocap.synth.anny_body import _model
+        from spinemocap.api import anny_model
 
-        self._model: Any = _model()
+        self._model: Any = anny_model()
         self.faces: NDArray[np.int64] = np.asarray(self._model.faces, dtype=np.int64)
         self.axes = BodyAxes(up=np.array([0.0, 0.0, 1.0]), back=np.array([0.0, 1.0, 0.0]),
                              left=np.array([1.0, 0.0, 0.0]))

@@ -27,8 +27,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from spinemocap.compare.body_model import BodyAxes
-from spinemocap.errors import InputError
+from spinemocap.api import BodyAxes, InputError
 
 FloatArray = NDArray[np.float64]
 POSE_JOINTS = {"spine1": 3, "spine2": 6, "spine3": 9, "neck": 12, "left_collar": 13, "right_collar": 14,

@@ -93,6 +93,11 @@ def _model() -> Any:
     return anny.Anny()  # the default MakeHuman topology and rig
 
 
+def anny_model() -> Any:
+    """The process's shared ``anny.Anny()`` model (built once; UsageError when anny is missing)."""
+    return _model()
+
+
 def _rotvec_matrix(rotvec: FloatArray) -> FloatArray:
     from spinemocap.synth.body import rotvec_to_matrix
 
