@@ -188,7 +188,7 @@ def test_a_stopped_chunk_stops_its_reader_thread_first(capture: Path, monkeypatc
     pipeline = _session_pipeline(capture, config, Registry.load())
     calls = []
 
-    def run(frame, images, previous=None, memory=None):
+    def run(frame, images, previous=None, memory=None, **_options):
         calls.append(frame)
         raise PluginError("a misconfigured plugin")
 
