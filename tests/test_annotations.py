@@ -138,3 +138,18 @@ def test_unknown_cameras_and_labels_are_named(tracked: tuple[Path, Track], tmp_p
     path.write_text("camera,frame,label,u,v\ncam1,0,NOPE,1,2\n")
     with pytest.raises(InputError, match="NOPE"):
         triangulate_annotations(read_annotations(path), track.rig, tuple(track.meta.labels))
+
+
+def test_synthetic_clicks_are_the_noise_test_s_clicks(tracked: tuple[Path, Track], tmp_path: Path) -> None:
+    from spinemocap.evaluation.annotations import annotations_from_ground_truth
+
+    session, _ = tracked
+    csv_path = tmp_path / "a.csv"
+    _write_csv(session, csv_path, every=3)
+    written = read_annotations(csv_path)
+    made = annotations_from_ground_truth(session, every=3, noise_px=NOISE_PX, seed=0)
+    assert made.cameras == written.cameras and made.labels == written.labels
+    np.testing.assert_array_equal(made.frames, written.frames)
+    np.testing.assert_allclose(made.uv_px, written.uv_px, atol=1e-4)  # the CSV keeps 4 decimals
+    with pytest.raises(ValueError, match="every"):
+        annotations_from_ground_truth(session, every=0)

@@ -64,12 +64,17 @@ class RealisticRun:
     ours: Evaluation | None
     ours_unavailable: str
     timings_s: dict[str, float]
+    studio: Evaluation | None = None  # the track against triangulated synthetic clicks (studio protocol)
+    studio_sigma_mm: float = float("nan")  # the clicks' own 3D uncertainty
+    studio_every: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         return {"motion": self.motion, "session": str(self.session), "rate_hz": self.rate_hz,
                 "frames": self.n_frames, "planes": [p.to_dict() for p in self.planes],
                 "mosh": [m.to_dict() for m in self.mosh],
                 "ours": None if self.ours is None else self.ours.to_dict(), "ours_unavailable": self.ours_unavailable,
+                "studio": None if self.studio is None else self.studio.to_dict(),
+                "studio_sigma_mm": self.studio_sigma_mm, "studio_every": self.studio_every,
                 "timings_s": self.timings_s}
 
 
@@ -99,6 +104,7 @@ def run_realistic(work_dir: str | Path, *, preset: str = "small", n_frames: int 
                   config_values: dict[str, Any] | None = None, reuse: bool = True, mosh_frames: int = 5,
                   adam_iterations: int = 120, lbfgs_iterations: int = 30,
                   soft_tissue_mm: tuple[float, ...] = (0.0, 10.0), lateral_mm: float = 40.0,
+                  annotate_every: int = 5, annotation_noise_px: float = 0.5,
                   progress: ProgressFn | None = None) -> tuple[RealisticRun, ...]:
     """Run the realistic-body experiments (module docstring) under ``work_dir``."""
     from spinemocap.compare.body_model import load_body_model
@@ -150,8 +156,26 @@ def run_realistic(work_dir: str | Path, *, preset: str = "small", n_frames: int 
             fits.append(mosh_experiment(model, markers, np.asarray(gt.dots_m[rows], dtype=float), tape=tape,
                                         adam_iterations=adam_iterations, lbfgs_iterations=lbfgs_iterations))
             timings[f"mosh_sta{sta:g}"] = time.perf_counter() - t0
-        runs.append(RealisticRun(motion, session, gt.rate_hz, gt.n_frames, planes, tuple(fits), ours, why, timings))
+        studio, sigma = _studio(session, every=annotate_every, noise_px=annotation_noise_px, seed=seed) \
+            if ours is not None else (None, float("nan"))
+        runs.append(RealisticRun(motion, session, gt.rate_hz, gt.n_frames, planes, tuple(fits), ours, why, timings,
+                                 studio, sigma, annotate_every))
     return tuple(runs)
+
+
+def _studio(session: Path, *, every: int, noise_px: float, seed: int) -> tuple[Evaluation | None, float]:
+    """The session's track against the paper's studio ground truth made synthetic: clicks on every
+    ``every``-th frame (true hole centres + ``noise_px``), triangulated with the session's calibration."""
+    from spinemocap.evaluation.annotations import annotations_from_ground_truth, evaluate_against_annotations
+    from spinemocap.io.track import read_track
+
+    track_path = session / "track.npz"
+    if not track_path.is_file():
+        return None, float("nan")
+    clicks = annotations_from_ground_truth(session, every=every, noise_px=noise_px, seed=seed)
+    evaluation, points = evaluate_against_annotations(read_track(track_path), clicks)
+    ok = points.views >= 2
+    return evaluation, float(np.nanmean(points.sigma_mm[ok])) if ok.any() else float("nan")
 
 
 def _mm(v: float) -> str:
@@ -185,6 +209,12 @@ def markdown_realistic(runs: tuple[RealisticRun, ...], *, command: str = "") -> 
             lines.append(f"| {r.motion} | tape tracking (ours), all {r.n_frames} frames | mean dot error (median "
                          f"{_mm(o.median_mm)}, p95 {_mm(o.p95_mm)}; completeness {r.ours.completeness:.3f}) | "
                          f"{PAPER_TAPE_STUDIO_MM:.2f} studio, {PAPER_TAPE_SYNTHETIC_MM:.2f} synthetic | {_mm(o.mean_mm)} |")
+        if r.studio is not None:
+            s = r.studio.overall
+            lines.append(f"| {r.motion} | tape tracking (ours) against clicks, every {r.studio_every}th frame "
+                         f"(the paper's studio protocol: true centres + 0.5 px noise, triangulated) | mean dot "
+                         f"error (median {_mm(s.median_mm)}, p95 {_mm(s.p95_mm)}; the clicks' own 3D uncertainty "
+                         f"{_mm(r.studio_sigma_mm)}) | {PAPER_TAPE_STUDIO_MM:.2f} studio | {_mm(s.mean_mm)} |")
         for m in r.mosh:
             o = m.overall
             sta = m.markers_source.split("noise")[-1].lstrip(", ") or "no soft-tissue sliding"

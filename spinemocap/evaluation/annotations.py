@@ -173,6 +173,36 @@ def _read_coco(text: str, path: Path) -> Annotations2D:
                          np.array(uv, dtype=float).reshape(-1, 2))
 
 
+def annotations_from_ground_truth(session: str | Path, *, every: int = 50, noise_px: float = 0.5,
+                                  seed: int = 0) -> Annotations2D:
+    """Clicks a careful annotator would make on a rendered capture: every ``every``-th frame, each
+    visible hole's true centre in every camera plus Gaussian noise of ``noise_px`` per axis (seeded).
+
+    The studio protocol of the paper on synthetic data, so that :func:`evaluate_against_annotations`
+    can be compared with the exact ground truth (``spinemocap benchmark paper``; a test).
+    """
+    from spinemocap.io.ground_truth import load_ground_truth
+
+    if every < 1 or not noise_px >= 0:
+        raise ValueError(f"every must be ≥ 1 and noise_px ≥ 0, got {every}, {noise_px}")
+    gt = load_ground_truth(session)
+    rng = np.random.default_rng(seed)
+    cameras: list[str] = []
+    frames: list[int] = []
+    labels: list[str] = []
+    uv: list[FloatArray] = []
+    for f in range(0, gt.n_frames, every):
+        for d, label in enumerate(gt.labels):
+            for c, cam in enumerate(gt.camera_names):
+                if gt.visible[f, d, c]:
+                    cameras.append(cam)
+                    frames.append(f)
+                    labels.append(label)
+                    uv.append(gt.projected_px[f, d, c] + rng.normal(0.0, noise_px, 2))
+    return Annotations2D(tuple(cameras), np.array(frames, dtype=np.int64), tuple(labels),
+                         np.array(uv, dtype=float).reshape(-1, 2))
+
+
 def triangulate_annotations(annotations: Annotations2D, rig: Rig, labels: tuple[str, ...],
                             *, source: str | Path = "<annotations>") -> AnnotatedPoints:
     """Triangulate the clicks of every annotated frame for the layout's ``labels`` with ``rig``."""
