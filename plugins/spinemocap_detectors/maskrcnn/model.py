@@ -32,6 +32,7 @@ from spinemocap.api import InputError, PluginError, atomic_path
 
 FORMAT_NAME = "spinemocap-maskrcnn"
 FORMAT_VERSION = 1
+SHIPPED_WEIGHTS = "tape_mobilenet_v3_384.pt"
 Backbone = Literal["mobilenet_v3", "resnet50"]
 
 
@@ -45,6 +46,11 @@ class ModelConfig:
         (``anchor_sizes[i::4]`` on level i, smallest on the finest)
     aspect_ratios : anchor height/width ratios (tape strips are long: up to 8 either way)
     fpn_channels : feature channels of the FPN and the heads (MobileNet backbone)
+    norm : ``batch`` (BatchNorm, torchvision's default) or ``group`` (GroupNorm with 8 groups in the
+        backbone, the FPN and the mask head: independent of the batch size, steadier from scratch
+        with batches of a few images; MobileNet backbone)
+    box_head_size : width of the box head's two fully connected layers (MobileNet backbone)
+    mask_layers : convolutions of the mask head (MobileNet backbone)
     """
 
     backbone: Backbone = "mobilenet_v3"
@@ -52,6 +58,9 @@ class ModelConfig:
     anchor_sizes: tuple[int, ...] = (16, 32, 64, 128, 24, 48, 96, 192)
     aspect_ratios: tuple[float, ...] = (0.125, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
     fpn_channels: int = 96
+    norm: Literal["batch", "group"] = "batch"
+    box_head_size: int = 256
+    mask_layers: int = 4
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -59,6 +68,12 @@ class ModelConfig:
             raise ValueError(f"backbone must be mobilenet_v3 or resnet50, got {self.backbone!r}")
         if not 64 <= self.image_size <= 4096:
             raise ValueError(f"image_size must be 64..4096, got {self.image_size}")
+        if self.norm not in ("batch", "group"):
+            raise ValueError(f"norm must be batch or group, got {self.norm!r}")
+        if self.norm == "group" and self.fpn_channels % 8:
+            raise ValueError(f"norm 'group' needs fpn_channels divisible by 8, got {self.fpn_channels}")
+        if self.box_head_size < 8 or not 1 <= self.mask_layers <= 8:
+            raise ValueError("box_head_size must be ≥ 8 and mask_layers 1..8")
 
     def to_dict(self) -> dict[str, Any]:
         data = asdict(self)
@@ -73,6 +88,9 @@ class ModelConfig:
                        anchor_sizes=tuple(int(v) for v in data["anchor_sizes"]),
                        aspect_ratios=tuple(float(v) for v in data["aspect_ratios"]),
                        fpn_channels=int(data.get("fpn_channels", 96)),
+                       norm=str(data.get("norm", "batch")),  # type: ignore[arg-type]
+                       box_head_size=int(data.get("box_head_size", 256)),
+                       mask_layers=int(data.get("mask_layers", 4)),
                        extra=dict(data.get("extra", {})))
         except (KeyError, TypeError, ValueError) as exc:
             raise InputError(f"bad Mask R-CNN config in weights file: {exc}") from None
@@ -104,14 +122,17 @@ def build_model(config: ModelConfig, *, pretrained: bool = False) -> nn.Module:
     from torchvision.ops.feature_pyramid_network import LastLevelMaxPool
 
     channels = config.fpn_channels
+    group = config.norm == "group"
+    if pretrained and group:
+        raise ValueError("pretrained MobileNet weights need norm 'batch'")
+    backbone_norm = misc_nn_ops.FrozenBatchNorm2d if pretrained else (_group_norm if group else nn.BatchNorm2d)
     features = mobilenet_v3_large(
-        weights=MobileNet_V3_Large_Weights.IMAGENET1K_V1 if pretrained else None,
-        norm_layer=misc_nn_ops.FrozenBatchNorm2d if pretrained else nn.BatchNorm2d,
+        weights=MobileNet_V3_Large_Weights.IMAGENET1K_V1 if pretrained else None, norm_layer=backbone_norm,
     ).features
     # stage outputs at strides 8, 16, 32 (blocks 6, 12, 16: 40, 112, 960 channels) + a pooled level
     backbone = BackboneWithFPN(features, return_layers={"6": "0", "12": "1", "16": "2"},
                                in_channels_list=[40, 112, 960], out_channels=channels,
-                               extra_blocks=LastLevelMaxPool())
+                               extra_blocks=LastLevelMaxPool(), norm_layer=_group_norm if group else None)
     levels = ["0", "1", "2"]
     sizes = tuple(tuple(config.anchor_sizes[i::4]) or (config.anchor_sizes[-1],) for i in range(4))
     n = min(len(level) for level in sizes)
@@ -121,19 +142,42 @@ def build_model(config: ModelConfig, *, pretrained: bool = False) -> nn.Module:
         backbone, num_classes=None, rpn_anchor_generator=anchors,
         rpn_head=RPNHead(channels, anchors.num_anchors_per_location()[0]),
         box_roi_pool=MultiScaleRoIAlign(levels, output_size=7, sampling_ratio=2),
-        box_head=TwoMLPHead(channels * 49, 256), box_predictor=FastRCNNPredictor(256, 2),
+        box_head=TwoMLPHead(channels * 49, config.box_head_size),
+        box_predictor=FastRCNNPredictor(config.box_head_size, 2),
         mask_roi_pool=MultiScaleRoIAlign(levels, output_size=14, sampling_ratio=2),
-        mask_head=MaskRCNNHeads(channels, (channels,) * 4, 1), mask_predictor=MaskRCNNPredictor(channels, channels, 2),
+        mask_head=MaskRCNNHeads(channels, (channels,) * config.mask_layers, 1,
+                                norm_layer=_group_norm if group else None), mask_predictor=MaskRCNNPredictor(channels, channels, 2),
         rpn_pre_nms_top_n_train=1000, rpn_post_nms_top_n_train=500, rpn_pre_nms_top_n_test=500,
         rpn_post_nms_top_n_test=100, box_batch_size_per_image=128, box_detections_per_img=10,
         rpn_score_thresh=0.0, **transform,
     )
 
 
-def save_weights(path: str | Path, model: nn.Module, config: ModelConfig, training: dict[str, Any]) -> Path:
-    """Write a weights file atomically (plain values and tensors only)."""
+def _group_norm(channels: int) -> nn.Module:
+    """GroupNorm with 8 groups (every MobileNetV3-Large width is a multiple of 8)."""
+    return nn.GroupNorm(8, channels)
+
+
+def parameter_count(model: nn.Module) -> int:
+    """Number of parameters (weights and biases; not the norm layers' running statistics)."""
+    return sum(p.numel() for p in model.parameters())
+
+
+def shipped_weights() -> Path:
+    """The weights file that ships inside the package (trained on the test bed's renders,
+    ``benchmarks/train_maskrcnn.py``; docs/detection.md#shipped-mask-r-cnn-weights)."""
+    return Path(__file__).with_name("weights") / SHIPPED_WEIGHTS
+
+
+def save_weights(path: str | Path, model: nn.Module, config: ModelConfig, training: dict[str, Any], *,
+                 half: bool = False) -> Path:
+    """Write a weights file atomically (plain values and tensors only); ``half`` stores the floating
+    tensors as float16 (half the size; they are read back as float32)."""
+    state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
+    if half:
+        state = {k: v.half() if v.is_floating_point() else v for k, v in state.items()}
     payload = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "config": config.to_dict(),
-               "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()}, "training": training}
+               "state_dict": state, "training": training}
     with atomic_path(path) as tmp:
         torch.save(payload, tmp)
     return Path(path)
@@ -166,8 +210,9 @@ def load_model(path: str | Path) -> tuple[nn.Module, ModelConfig, dict[str, Any]
     config = ModelConfig.from_dict(payload.get("config", {}))
     model = build_model(config, pretrained=False)
     try:
-        model.load_state_dict(payload["state_dict"])
-    except (KeyError, RuntimeError) as exc:
+        state = {k: v.float() if v.is_floating_point() else v for k, v in payload["state_dict"].items()}
+        model.load_state_dict(state)
+    except (KeyError, RuntimeError, AttributeError) as exc:
         raise InputError(f"weights do not fit the {config.backbone} model: {str(exc)[:300]}", path=path) from None
     return model, config, dict(payload.get("training", {}))
 

@@ -1,8 +1,8 @@
 """Training the tape Mask R-CNN: epochs over in-memory samples, validation IoU, resumable checkpoints.
 
 Each epoch visits the training samples in a seeded random order, in batches, with augmentation
-(horizontal flip; per-channel gains 0.8–1.2 and a brightness offset, so tape and skin colours
-vary). The loss is torchvision's Mask R-CNN loss (RPN objectness + box, classifier, box, mask).
+(horizontal flip; per-channel gains 0.8–1.2, a brightness offset and a contrast change, so tape and
+skin colours vary; a Gaussian blur on a quarter and sensor noise on 30 % of the images). The loss is torchvision's Mask R-CNN loss (RPN objectness + box, classifier, box, mask).
 Optimiser AdamW (lr, weight decay 1e-4), linear warm-up over the first 100 steps, then cosine
 decay to 5 % over ``epochs``. Images without tape train as negatives (no target boxes).
 
@@ -81,10 +81,20 @@ def data_fingerprint(train: Sequence[MaskSample], val: Sequence[MaskSample]) -> 
 
 
 def _augment(image: np.ndarray, mask: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Flip, per-channel gains, brightness, contrast; sometimes a Gaussian blur (σ 0.5–1.5 px) and
+    sensor-like noise (σ up to 8 grey levels). Returns the image in 0..1 and the mask."""
+    import cv2
+
     img = image.astype(np.float32)
     if rng.random() < 0.5:
         img, mask = img[:, ::-1], mask[:, ::-1]
+    if rng.random() < 0.25:
+        img = cv2.GaussianBlur(np.ascontiguousarray(img), (0, 0), float(rng.uniform(0.5, 1.5)))
+    mean = np.float32(img.mean())
+    img = (img - mean) * np.float32(rng.uniform(0.75, 1.25)) + mean
     img = img * rng.uniform(0.8, 1.2, size=3).astype(np.float32) + np.float32(rng.uniform(-20, 20))
+    if rng.random() < 0.3:
+        img = img + rng.normal(0.0, rng.uniform(2.0, 8.0), size=img.shape).astype(np.float32)
     return np.clip(img, 0, 255) / 255.0, np.ascontiguousarray(mask)
 
 
