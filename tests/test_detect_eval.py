@@ -129,6 +129,6 @@ def test_plugins_are_registered() -> None:
     assert classical.detect(np.zeros((40, 60, 3), np.uint8)).shape == (40, 60)
     dots = registry.dot_detectors.get("centroid").factory(min_score=0.3)
     assert len(dots.detect(np.zeros((40, 60, 3), np.uint8), np.zeros((40, 60), bool))) == 0
-    untrained = registry.tape_detectors.get("maskrcnn").factory()
+    untrained = registry.tape_detectors.get("maskrcnn").factory(weights=None)
     with pytest.raises(PluginError, match="weights"):
         untrained.detect(np.zeros((40, 60, 3), np.uint8))

@@ -29,7 +29,8 @@ def train(
     seed: Annotated[int, typer.Option(help="Random seed (order, augmentation, split).")] = 0,
     resume: Annotated[bool, typer.Option("--resume", help="Continue from OUT.checkpoint (same data).")] = False,
     init_weights: Annotated[Path | None, typer.Option(
-        "--init-weights", help="Start from this weights file (e.g. to train on new data).")] = None,
+        "--init-weights", help="Start from this weights file (e.g. to train on new data); 'shipped': from the "
+                               "weights that ship with the maskrcnn detector (fine-tune them).")] = None,
     allow_download: Annotated[bool, typer.Option(
         "--allow-download", help="Start from torchvision's pretrained weights (downloads them).")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
@@ -50,7 +51,7 @@ def train(
     if init_weights is not None:
         if detector != "maskrcnn":
             raise UsageError("--init-weights is for the maskrcnn detector")
-        if not init_weights.is_file():
+        if str(init_weights) != "shipped" and not init_weights.is_file():
             raise UsageError(f"initial weights not found: {init_weights}")
     from spinemocap.plugin.registry import Registry
 

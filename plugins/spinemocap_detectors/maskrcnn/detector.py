@@ -13,7 +13,12 @@ from numpy.typing import NDArray
 
 from spinemocap.api import PluginError
 from spinemocap_detectors.classical import check_image
-from spinemocap_detectors.maskrcnn.model import ModelConfig, load_model, pick_device
+from spinemocap_detectors.maskrcnn.model import (
+    ModelConfig,
+    load_model,
+    pick_device,
+    shipped_weights,
+)
 from spinemocap_detectors.maskrcnn.train import TrainOptions, predict_masks
 from spinemocap_detectors.training_data import TrainProgress, TrainReport, resize_long_side
 
@@ -24,7 +29,8 @@ class MaskRcnnTapeDetector:
     Parameters
     ----------
     weights : weights file written by ``spinemocap detector train`` (``torch.load(weights_only=True)``);
-        None builds an untrained model, for :meth:`train`
+        ``shipped`` (default): the weights inside the package (:func:`~.model.shipped_weights`,
+        never downloaded); None builds an untrained model, for :meth:`train`
     device : ``auto`` (CUDA if available), ``cpu`` or ``cuda``
     score_threshold, mask_threshold : instance score and mask probability thresholds
     threads : torch CPU threads (None: torch's default)
@@ -40,7 +46,7 @@ class MaskRcnnTapeDetector:
         (None: ``refine`` decides)
     """
 
-    def __init__(self, *, weights: str | Path | None = None, device: str = "auto", score_threshold: float = 0.5,
+    def __init__(self, *, weights: str | Path | None = "shipped", device: str = "auto", score_threshold: float = 0.5,
                  mask_threshold: float = 0.5, threads: int | None = None, backbone: str = "mobilenet_v3",
                  image_size: int = 640, allow_download: bool = False,
                  refine: Literal["colour", "edges", "none"] = "colour", refine_edges: bool | None = None) -> None:
@@ -59,11 +65,15 @@ class MaskRcnnTapeDetector:
         self.refine = refine
         self.training: dict[str, Any] = {}
         self.model: torch.nn.Module | None
+        # the architecture that train() builds from scratch (without init_weights)
+        self.scratch_config = ModelConfig(backbone=backbone, image_size=image_size)  # type: ignore[arg-type]
+        if weights == "shipped":
+            weights = shipped_weights()
         if weights is not None:
             model, self.config, self.training = load_model(weights)
             self.model = model.to(self.device).eval()
         else:
-            self.config = ModelConfig(backbone=backbone, image_size=image_size)  # type: ignore[arg-type]
+            self.config = self.scratch_config
             self.model = None
 
     def detect(self, image: NDArray[np.uint8]) -> NDArray[np.bool_]:
@@ -92,13 +102,18 @@ class MaskRcnnTapeDetector:
         and write the weights file ``out`` (and ``out.checkpoint``).
 
         ``init_weights`` : start from this weights file's model (its configuration replaces this
-        detector's), e.g. to go on training on new data; ``resume`` continues an interrupted run
-        on the same data."""
+        detector's), e.g. to go on training on new data; ``shipped``: from the weights inside the
+        package (fine-tuning them on the user's images); None trains the detector's ``backbone`` /
+        ``image_size`` from scratch. ``resume`` continues an interrupted run on the same data."""
         from spinemocap_detectors.maskrcnn.train import train_maskrcnn
         from spinemocap_detectors.training_data import load_samples, split_groups
 
-        if init_weights is not None and not resume:
+        if init_weights is not None and str(init_weights) == "shipped":
+            init_weights = shipped_weights()
+        if init_weights is not None:
             _, self.config, _ = load_model(init_weights)
+        else:
+            self.config = self.scratch_config
 
         samples = load_samples(data, image_size=self.config.image_size, max_frames=max_frames,
                                progress=load_progress)
