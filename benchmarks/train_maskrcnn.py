@@ -63,11 +63,25 @@ def train_settings(index: int) -> dict[str, object]:
     return settings
 
 
-def render(work: Path, n_train: int, frames: int, test_frames: int) -> None:
+def tune_settings(index: int) -> dict[str, object]:
+    """Fine-tuning capture ``index``: beige tape (the weakest after the first run) on skin I–VI."""
+    settings = train_settings(100 + index)
+    settings.update(tape_colour="beige", tape_pattern="plain", skin_tone=f"fitzpatrick-{1 + index % 6}")
+    return settings
+
+
+def render(work: Path, n_train: int, frames: int, test_frames: int, n_tune: int = 0) -> None:
     from spinemocap.evaluation.conditions import CONDITIONS, _capture_kwargs
     from spinemocap.synth import make_capture
 
     t0 = time.perf_counter()
+    for i in range(n_tune):
+        out = work / "tune" / f"t{i:02d}"
+        settings = tune_settings(i)
+        if not (out / "ground_truth" / "ground_truth.json").is_file():
+            make_capture(out, n_frames=frames, seed=3000 + i, overwrite=True, **_capture_kwargs(settings))
+            (out / "settings.json").write_text(json.dumps(settings, indent=1), encoding="utf-8")
+        print(f"tune {i + 1}/{n_tune} {time.perf_counter() - t0:.0f} s", flush=True)
     for i in range(n_train):
         out = work / "train" / f"c{i:02d}"
         settings = train_settings(i)
@@ -93,20 +107,26 @@ def shipped_config():
 
 
 def train(work: Path, out: Path, minutes: float, epochs: int, lr: float, batch_size: int, resume: bool,
-          captures: int) -> None:
+          captures: int, tune: int = 0, init_weights: Path | None = None) -> None:
     import torch
+    from spinemocap_detectors.maskrcnn.model import ModelConfig
     from spinemocap_detectors.maskrcnn.train import TrainOptions, train_maskrcnn
     from spinemocap_detectors.training_data import load_samples, split_groups
 
     config = shipped_config()
     sessions = [work / "train" / f"c{i:02d}" for i in range(captures)]
+    sessions += [work / "tune" / f"t{i:02d}" for i in range(tune)]
     t0 = time.perf_counter()
     samples = load_samples(sessions, image_size=config.image_size)
     train_set, val = split_groups(samples, 0.05, seed=0)
     print(f"{len(train_set)} training, {len(val)} validation images, loaded in {time.perf_counter() - t0:.0f} s",
           flush=True)
     options = TrainOptions(epochs=epochs, batch_size=batch_size, lr=lr, time_limit_s=60.0 * minutes, seed=0,
-                           device="cpu", threads=1)
+                           device="cpu", threads=1, init_weights=None if init_weights is None else str(init_weights))
+    if init_weights is not None:
+        from spinemocap_detectors.maskrcnn.model import load_payload
+
+        assert ModelConfig.from_dict(load_payload(init_weights)["config"]) == config
 
     def progress(p) -> None:
         if p.kind == "epoch" or p.step % 50 == 0:
@@ -175,6 +195,7 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--captures", type=int, default=27)
     r.add_argument("--frames", type=int, default=5)
     r.add_argument("--test-frames", type=int, default=3)
+    r.add_argument("--tune", type=int, default=0, help="fine-tuning captures (beige tape) to render")
     t = sub.add_parser("train")
     t.add_argument("--work", type=Path, required=True)
     t.add_argument("--out", type=Path, default=None)
@@ -184,6 +205,8 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--batch-size", type=int, default=4)
     t.add_argument("--resume", action="store_true")
     t.add_argument("--captures", type=int, default=27, help="train on train/c00 … (this many)")
+    t.add_argument("--tune", type=int, default=0, help="and on tune/t00 … (this many)")
+    t.add_argument("--init-weights", type=Path, default=None, help="start from this weights file")
     s = sub.add_parser("ship")
     s.add_argument("--weights", type=Path, required=True)
     b = sub.add_parser("table")
@@ -192,10 +215,10 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("--max-images", type=int, default=10_000)
     args = parser.parse_args(argv)
     if args.cmd == "render":
-        render(args.work, args.captures, args.frames, args.test_frames)
+        render(args.work, args.captures, args.frames, args.test_frames, args.tune)
     elif args.cmd == "train":
         train(args.work, args.out or args.work / "maskrcnn.pt", args.minutes, args.epochs, args.lr,
-              args.batch_size, args.resume, args.captures)
+              args.batch_size, args.resume, args.captures, args.tune, args.init_weights)
     elif args.cmd == "ship":
         ship(args.weights)
     else:
