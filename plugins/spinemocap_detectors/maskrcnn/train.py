@@ -89,7 +89,8 @@ def _augment(image: np.ndarray, mask: np.ndarray, rng: np.random.Generator) -> t
     if rng.random() < 0.5:
         img, mask = img[:, ::-1], mask[:, ::-1]
     if rng.random() < 0.25:
-        img = cv2.GaussianBlur(np.ascontiguousarray(img), (0, 0), float(rng.uniform(0.5, 1.5)))
+        img = np.asarray(cv2.GaussianBlur(np.ascontiguousarray(img), (0, 0), float(rng.uniform(0.5, 1.5))),
+                         dtype=np.float32)
     mean = np.float32(img.mean())
     img = (img - mean) * np.float32(rng.uniform(0.75, 1.25)) + mean
     img = img * rng.uniform(0.8, 1.2, size=3).astype(np.float32) + np.float32(rng.uniform(-20, 20))
@@ -218,7 +219,7 @@ def train_maskrcnn(train: Sequence[MaskSample], val: Sequence[MaskSample], out: 
                 images.append(torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1).to(device))
                 targets.append({k: v.to(device) for k, v in _target(mask, options.merge_gap_px).items()})
             loss_parts = model(images, targets)
-            loss = sum(loss_parts.values())
+            loss = torch.stack(list(loss_parts.values())).sum()
             optimiser.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(params, 10.0)
