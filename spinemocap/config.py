@@ -115,7 +115,7 @@ class TrackConfig(BaseModel):
     tape_detector_options: dict[str, Any] = Field(default_factory=dict)
     tape_detector_fallback: str | None = Field(
         None, description="tape detector used instead when tape_detector_options names no weights file (one "
-        "warning says so): the paper method's maskrcnn falls back to classical, as no weights ship")
+        "warning says so); e.g. classical for a learned detector without weights of your own")
     learn_tape_colour: bool = Field(True, description="before tracking, learn the tape detector's colour model "
                                     "from a few frames of every camera (detectors with a learn() method)")
     learn_frames: int = Field(3, ge=1, le=100, description="frames, evenly spaced over the range, to learn from")
@@ -210,6 +210,6 @@ def apply_detector_fallback(config: TrackConfig) -> TrackConfig:
     if fallback is None or fallback == config.tape_detector or config.tape_detector_options.get("weights"):
         return config
     what = f"method {config.method!r}: " if config.method else ""
-    log.warning("%sthe %s tape detector needs a weights file and none was given (--weights FILE; no weights "
-                "ship with spinemocap): the %s detector runs instead", what, config.tape_detector, fallback)
+    log.warning("%sthe %s tape detector was given no weights file (--weights FILE): the %s detector runs "
+                "instead (tape_detector_fallback)", what, config.tape_detector, fallback)
     return config.model_copy(update={"tape_detector": fallback, "tape_detector_options": {}})

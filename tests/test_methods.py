@@ -150,7 +150,7 @@ def test_track_method_paper_end_to_end(render_capture, tmp_path: Path, capsys: p
     out = tmp_path / "paper.npz"
     assert run(["track", str(info.session_dir), "-o", str(out), "--method", "paper", "-q"]) == 0
     err = capsys.readouterr().err
-    assert err.count("no weights ship") == 1  # the fallback is said once
+    assert err.count("was given no weights file") == 1  # the fallback is said once
     track = read_track(out)
     assert track.meta.config["method"] == "paper" and track.meta.config["temporal"] is False
     assert track.meta.config["tape_detector"] == "classical"
