@@ -231,7 +231,8 @@ class ClassicalTapeDetector:
                     masks.append(sample.mask)
         if not any(mask.any() for mask in masks):
             raise InputError("no tape in the training images (no mask has tape pixels)")
-        lut = fit_histogram_lut([denoised(check_image(image)) for image in images], masks, source=f"{len(images)} images of " + ", ".join(map(str, data)))
+        quiet = [denoised(check_image(image)) for image in images]
+        lut = fit_histogram_lut(quiet, masks, source=f"{len(images)} images of " + ", ".join(map(str, data)))
         save_colour_lut(out, lut)
         return TrainReport(epochs_done=1, stopped_by_time=False, elapsed_s=time.perf_counter() - t0, weights=out)
 
