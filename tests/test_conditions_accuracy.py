@@ -161,3 +161,29 @@ def test_a_refused_warm_start_is_tried_again_from_the_previous_fit(tmp_path: Pat
     assert max(again) < 1.0, again
     records = read_track(tmp_path / "again.npz").meta.frames
     assert any(r.diagnostics.get("refit_from_previous") for r in records), [r.diagnostics for r in records]
+
+
+def test_noise_level_is_immerkaer_over_the_bands() -> None:
+    """The vectorised estimate equals its definition: band by band, the 3×3 kernel by filter2D."""
+    import cv2
+    from spinemocap_detectors._noise import KERNEL, noise_sigma
+
+    def by_band(array: np.ndarray, bands: int = 32) -> float:
+        h = array.shape[0]
+        square = np.ones((3, 3), np.uint8)
+        responses = []
+        for top in np.unique(np.linspace(0, h - 3, min(bands, h - 2)).round().astype(int)).tolist():
+            band = array[top:top + 3]
+            response = cv2.filter2D(band.astype(np.float32), -1, KERNEL)[1, 1:-1]
+            low = cv2.erode(band, square)[1, 1:-1]
+            high = cv2.dilate(band, square)[1, 1:-1]
+            responses.append(np.abs(response[(low >= 3) & (high <= 252)]))
+        values = np.concatenate(responses)
+        return float(1.4826 * np.median(values) / 6.0) if len(values) else 0.0
+
+    rng = np.random.default_rng(3)
+    for shape in ((400, 612, 3), (37, 53, 3), (3, 3, 3), (120, 90), (5, 200)):
+        base = rng.normal(128.0, 90.0, shape)  # clipped pixels at both ends are left out
+        for sigma in (0.0, 1.5, 9.0):
+            image = np.clip(base + rng.normal(0.0, sigma, shape), 0, 255).astype(np.uint8)
+            assert noise_sigma(image) == by_band(image), (shape, sigma)
