@@ -166,7 +166,10 @@ def run_realistic(work_dir: str | Path, *, preset: str = "small", n_frames: int 
 def _studio(session: Path, *, every: int, noise_px: float, seed: int) -> tuple[Evaluation | None, float]:
     """The session's track against the paper's studio ground truth made synthetic: clicks on every
     ``every``-th frame (true hole centres + ``noise_px``), triangulated with the session's calibration."""
-    from spinemocap.evaluation.annotations import annotations_from_ground_truth, evaluate_against_annotations
+    from spinemocap.evaluation.annotations import (
+        annotations_from_ground_truth,
+        evaluate_against_annotations,
+    )
     from spinemocap.io.track import read_track
 
     track_path = session / "track.npz"
