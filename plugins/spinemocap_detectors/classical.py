@@ -56,6 +56,14 @@ Image = NDArray[np.uint8]
 Mask = NDArray[np.bool_]
 
 
+FAINT_BITS = 7
+"""Colour-table bits (2 units per bin) when the tape was found only with its contrast raised
+(:func:`local_contrast`); the table is then smoothed by 1.5 bins and a colour is tape where the
+tape's count is at least half the rest's."""
+LOCAL_SPREAD = 40.0
+"""Robust spread of :func:`local_contrast`'s output, 8-bit units."""
+
+
 def check_image(image: NDArray[np.uint8]) -> Image:
     """Return ``image`` as a contiguous ``(H, W, 3)`` uint8 array or raise ValueError."""
     array = np.asarray(image)
@@ -163,17 +171,28 @@ class ClassicalTapeDetector:
     def _learn(self, images: Sequence[Image], **options: float) -> tuple[ClassicalTapeDetector, list[int], list[Mask]]:
         """:meth:`learn`, also returning the indices of the images learned from and their masks."""
         auto = self.with_colour(None)
-        found = [auto.detect_with_evidence(image) for image in images]
+        searched: Sequence[Image] = images
+        found = [auto.detect_with_evidence(image) for image in searched]
         evidence = np.array([score for _, score in found], dtype=np.float64)
+        faint = not evidence.any()
+        if faint:  # a tape nearly the skin's colour: search the images with their contrast raised
+            searched = [local_contrast(image, self._scale_of(image)) for image in images]
+            found = [auto.detect_with_evidence(image) for image in searched]
+            evidence = np.array([score for _, score in found], dtype=np.float64)
         if not evidence.any():
             raise ValueError("the tape was found in none of the images")
         shown = np.flatnonzero(evidence > 0)
-        colour = lab_features(np.stack([np.median(np.asarray(images[i])[found[i][0]][::7], axis=0)
+        # the masks' colours as the search saw them (raised contrast: the tape's apart from the skin's)
+        colour = lab_features(np.stack([np.median(np.asarray(searched[i])[found[i][0]][::7], axis=0)
                                         for i in shown.tolist()]).astype(np.uint8))
         same = np.linalg.norm(colour[:, None] - colour[None], axis=2) < self.merge_distance  # (S, S)
         ref = int(np.argmax(same.astype(np.float64) @ evidence[shown]))
         agree = shown[same[ref]]
         picks: list[int] = agree[evidence[agree] >= 0.5 * evidence[agree].max()].tolist()
+        if faint and "bits" not in options:
+            # the tape's colours lie next to the skin's: finer bins, and the overlap called tape
+            # (the masks' perforation and component tests, not the colour, then tell skin apart)
+            options = {**options, "bits": FAINT_BITS, "smooth_bins": 1.5, "ratio": 0.5}
         learned = self.fit([images[i] for i in picks], [found[i][0] for i in picks], **options)
         covered = learned._coverage([images[i] for i in picks])
         if covered > self.max_tape_frac:
@@ -186,6 +205,10 @@ class ClassicalTapeDetector:
             if refined._coverage([images[i] for i in seen]) <= max(2.0 * covered, 1e-3):
                 return refined, seen, [masks[i] for i in seen]
         return learned, picks, [found[i][0] for i in picks]
+
+    def _scale_of(self, image: Image) -> int:
+        """The reduction factor of ``image``'s mask search (``scale``, or its default)."""
+        return self.scale if self.scale is not None else max(1, round(max(image.shape[:2]) / 612))
 
     def _coverage(self, images: Sequence[Image]) -> float:
         """Mean share of the pixels of ``images`` that the colour model calls tape (every 4th pixel)."""
@@ -414,6 +437,24 @@ class ClassicalTapeDetector:
             return None
         all_holes, _ = enclosed_holes(tape, max_area_px=max_hole)
         return tape, all_holes, counted, max_hole
+
+
+def local_contrast(image: Image, scale: int = 1, *, spread: float = LOCAL_SPREAD) -> Image:
+    """``image`` band-passed and amplified: what tells a tape of nearly the skin's colour apart.
+
+    The difference of a Gaussian of 1.5 and one of 20 reduced-image pixels (``scale`` full-image
+    pixels each) removes the shading across the back and most of the pixel noise and keeps what
+    changes over a tape's width; it is scaled so that its robust spread (the MAD of its liveliest
+    channel) is ``spread`` units around 128. Beige tape on skin (ΔE ≈ 5) comes out as a colour of
+    its own with the holes in the skin's: per-image clustering (:meth:`ClassicalTapeDetector.auto_evidence`)
+    finds it there. Only for discovering the tape while learning: the colour model is then fitted
+    on the images themselves (their colours do not depend on the surroundings).
+    """
+    f = image.astype(np.float32)
+    band = cv2.GaussianBlur(f, (0, 0), 1.5 * scale) - cv2.GaussianBlur(f, (0, 0), 20.0 * scale)
+    mad = np.median(np.abs(band[::2, ::2] - np.median(band[::2, ::2], axis=(0, 1))), axis=(0, 1))
+    gain = spread / max(float(np.max(mad)), 1e-3)
+    return u8(np.clip(128.0 + gain * band, 0, 255))
 
 
 def _hole_diameter(areas: NDArray[np.float64], solids: Sequence[NDArray[np.uint8]]) -> float:
