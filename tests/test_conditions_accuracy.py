@@ -187,3 +187,39 @@ def test_noise_level_is_immerkaer_over_the_bands() -> None:
         for sigma in (0.0, 1.5, 9.0):
             image = np.clip(base + rng.normal(0.0, sigma, shape), 0, 255).astype(np.uint8)
             assert noise_sigma(image) == by_band(image), (shape, sigma)
+
+
+def test_beige_tape_on_skin_is_found_and_tracked(tmp_path: Path) -> None:
+    """Beige tape on Fitzpatrick III skin (ΔE ≈ 5): the tape is found with its contrast raised,
+    its holes by the faint-hole path, and the capture tracks with every label right."""
+    from spinemocap_detectors.classical import ClassicalTapeDetector, local_contrast
+
+    from spinemocap.evaluation.conditions import _capture_kwargs, select_conditions
+
+    session = tmp_path / "beige"
+    (condition,) = select_conditions(quick=False, only=("tape-beige",))  # the benchmark's row
+    make_capture(session, n_frames=3, seed=0, **_capture_kwargs(condition.settings()))
+    gt = load_ground_truth(session)
+    with open_session(session) as s:
+        frames = [s.read_frame(f) for f in range(3)]
+    auto = ClassicalTapeDetector().with_colour(None)
+    images = [image for images in frames for image in images]
+    assert not any(auto.detect_with_evidence(image)[1] for image in images)  # the colours alone: nothing
+    assert any(auto.detect_with_evidence(local_contrast(image))[1] for image in images)
+    tape = ClassicalTapeDetector().learn(images)
+    assert tape.colour is not None and tape.colour.bits == 7
+    dots = CentroidDotDetector()
+    for c in (2, 3):  # the cameras behind the back
+        mask = tape.detect(frames[1][c])
+        truth = gt.tape_mask(c, 1)
+        assert (mask & truth).sum() / (mask | truth).sum() >= 0.85  # measured 0.93-0.97
+        found = dots.detect(frames[1][c], mask)
+        dist = np.linalg.norm(found.centres_px[:, None] - gt.projected_px[1, :, c][None], axis=2)
+        assert int((dist.min(axis=0) < 1.0).sum()) >= 12  # of 22; measured 15-20
+        assert int((dist.min(axis=1) >= 2.0).sum()) == 0  # nothing that is not a hole
+    result = track(session, tmp_path / "beige.npz")
+    report = evaluate(result, session)
+    # before: every frame failed ("the tape was found in none of the images")
+    assert len(result.failed_frames) == 0
+    assert report.completeness == 1.0 and report.label_accuracy == 1.0
+    assert report.overall.mean_mm < 1.2  # measured 0.74 mm on 6 frames (JPEG chroma: ~0.4 px centroids)

@@ -56,9 +56,12 @@ Blobs scoring below ``min_score`` are dropped.
 
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 from numpy.typing import NDArray
+from scipy import ndimage
 
 from spinemocap.api import Dots2D
 from spinemocap_detectors._dot_arcs import ArcHoles, find_arc_holes, reference_shapes
@@ -68,6 +71,10 @@ from spinemocap_detectors.classical import check_image
 
 FloatArray = NDArray[np.float64]
 REFERENCE_SCORE = 0.65  # whole holes scoring this much are the references of the arc fits
+FAINT_SOLIDITY = 0.3
+"""Solidity below which a faint hole's blob scores 0 (0.7 for the others)."""
+FAINT_SIZE_RATIO = 0.2
+"""Area ratio to its neighbours below which a faint hole's blob scores 0 (0.45 for the others)."""
 
 
 def _sums(labels: NDArray[np.int64], weights: NDArray[np.float64] | None, n: int) -> FloatArray:
@@ -102,7 +109,8 @@ class CentroidDotDetector:
     def __init__(self, *, threshold: float = 0.5, min_area_px: float = 3.0, max_area_px: float = 5000.0,
                  window_px: int = 2, min_score: float = 0.65, min_contrast: float = 12.0,
                  min_arc: float = 0.6, split: bool = True, arcs: bool = True, keep_fitted: bool = False,
-                 keep_hidden: bool = True, arc_min: float = 0.56, fill_px: float = 600.0) -> None:
+                 keep_hidden: bool = True, arc_min: float = 0.56, fill_px: float = 600.0,
+                 faint_contrast: float = 3.0, faint_noise: float = 0.2) -> None:
         self.threshold = float(threshold)
         self.min_area_px = float(min_area_px)
         self.max_area_px = float(max_area_px)
@@ -116,6 +124,8 @@ class CentroidDotDetector:
         self.keep_hidden = bool(keep_hidden)
         self.arc_min = float(arc_min)
         self.fill_px = float(fill_px)
+        self.faint_contrast = float(faint_contrast)
+        self.faint_noise = float(faint_noise)
         self.arc_margin_px = 16  # ROI margin: centres of holes cut off by the mask's edge
 
     def detect(self, image: NDArray[np.uint8], mask: NDArray[np.bool_]) -> Dots2D:
@@ -141,38 +151,24 @@ class CentroidDotDetector:
         if self.fill_px > 0:
             mask = _fill_enclosed(mask, self.fill_px)
         inside = mask > 0
-        tape_pixels = roi[inside]
-        t0 = np.median(tape_pixels[::2], axis=0)
-        dist = np.linalg.norm(tape_pixels - t0, axis=1)
-        top = float(dist.max())
-        if top < self.min_contrast:
-            return Dots2D.empty()
-        scaled = np.clip(dist * (255.0 / top), 0, 255).astype(np.uint8).reshape(-1, 1)
-        otsu, _ = cv2.threshold(scaled, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
-        hole_pixels = tape_pixels[dist > otsu * top / 255.0]
-        if len(hole_pixels) < self.min_area_px:
-            return Dots2D.empty()
-        s0 = np.median(hole_pixels, axis=0)
-        tapes = t0[None, :]
-        around = _surround_colour(roi, mask, 2 * self.window_px + 4)
-        if around is not None and np.linalg.norm(s0 - around) > 0.75 * np.linalg.norm(around - t0):
-            # What split off is as far from the skin around the tape as the tape is: a patterned
-            # tape (stripes of several colours). The holes show the skin around the tape; the rest
-            # is tape of several colours, each pixel on the line from its own tape colour to the
-            # skin (kept only if the tape's colours are distinct, not one colour's shading).
-            pattern = _pattern_colours(tape_pixels, around)
-            if pattern is not None:
-                s0, tapes = pattern
-                t0 = tapes[0]
-        axis = s0 - t0
-        norm2 = float(axis @ axis)
-        if norm2 < self.min_contrast**2:
-            return Dots2D.empty()
+        found = self._colours(roi, mask, inside)
+        faint = found is None
+        if found is None:  # holes too faint for step 1 (skin-like tape): the faint-hole path
+            smoothed_colours = self._faint_colours(roi, mask, inside)
+            if smoothed_colours is None:
+                return Dots2D.empty()
+            roi, t0, s0 = smoothed_colours
+            tapes = t0[None, :]
+        else:
+            t0, s0, tapes = found
         alpha = _coverage(roi.reshape(-1, 3), tapes, s0[None, :]).reshape(roi.shape[:2]).astype(np.float32)
         seeds_mask = cv2.erode(mask, disc(3), borderType=cv2.BORDER_CONSTANT, borderValue=0)
         seeds = ((alpha > self.threshold) & (seeds_mask > 0)).astype(np.uint8)
         n, labels, stats, _ = cv2.connectedComponentsWithStats(seeds, connectivity=4)
-        if self.split:
+        if faint:  # noise bridges faint neighbours above the threshold: one blob per peak
+            n, labels, stats = _peak_blobs(alpha, seeds > 0, n, np.asarray(labels, np.int32),
+                                           np.asarray(stats, np.int32), self.min_area_px)
+        elif self.split:
             n, labels, stats = _split_necks(n, np.asarray(labels, np.int32), np.asarray(stats, np.int32),
                                             self.min_area_px)
         area = stats[:, cv2.CC_STAT_AREA]
@@ -235,7 +231,8 @@ class CentroidDotDetector:
         line_dist = _line_distance(core_sum / np.maximum(core_n, 1)[:, None], t_b, s_b)
         colour_score = np.where(core_n >= 3, np.clip(1.5 - 2.0 * line_dist, 0.0, 1.0), 1.0)[1:]
         solidity = _solidity(stats[keep], labels, np.flatnonzero(keep))
-        solidity_score = np.clip((solidity - 0.7) / 0.2, 0.0, 1.0)
+        # a faint hole's outline is as ragged as the noise makes it: only a shape far from a disc fails
+        solidity_score = np.clip((solidity - (FAINT_SOLIDITY if faint else 0.7)) / 0.2, 0.0, 1.0)
         centres = np.stack([cx, cy], axis=1)[1:]
         area_px = m0[1:].copy()
         # edges: where the local coverage crosses ½ between two window pixels of one blob
@@ -254,7 +251,8 @@ class CentroidDotDetector:
             area_px[b - 1] = ellipse_area
             fit_ok[b - 1] = fit_score > 0
             solidity_score[b - 1] = fit_score  # notches are expected on a cut hole; the fit judges it
-        size_score = _size_score(centres, area_px, whole if np.count_nonzero(whole) >= 3 else whole | fit_ok)
+        size_score = _size_score(centres, area_px, whole if np.count_nonzero(whole) >= 3 else whole | fit_ok,
+                                 lowest=FAINT_SIZE_RATIO if faint else 0.45)
         colour_score = colour_score * flat_score
         partial_q = size_score * colour_score * solidity_score  # solidity_score holds the fit quality here
         partial_ok = fit_ok & (size_score >= 0.25) & (solidity_score >= 0.25)
@@ -297,6 +295,78 @@ class CentroidDotDetector:
         return Dots2D(np.concatenate([centres[good], arcs.centres_px[new]]),
                       np.concatenate([2.0 * np.sqrt(area_px[good] / np.pi), 2.0 * np.sqrt(arcs.area_px[new] / np.pi)]),
                       np.concatenate([score[good], arc_score[new]]))
+
+    def _colours(self, roi: NDArray[np.float32], mask: NDArray[np.uint8], inside: NDArray[np.bool_]
+                 ) -> tuple[FloatArray, FloatArray, FloatArray] | None:
+        """Step 1's colours: tape ``T``, hole ``S`` and the tape's colours ``(K, 3)`` (K > 1 on a
+        patterned tape), or None when the holes differ from the tape by less than ``min_contrast``."""
+        tape_pixels = roi[inside]
+        t0 = np.median(tape_pixels[::2], axis=0)
+        dist = np.linalg.norm(tape_pixels - t0, axis=1)
+        top = float(dist.max())
+        if top < self.min_contrast:
+            return None
+        scaled = np.clip(dist * (255.0 / top), 0, 255).astype(np.uint8).reshape(-1, 1)
+        otsu, _ = cv2.threshold(scaled, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+        hole_pixels = tape_pixels[dist > otsu * top / 255.0]
+        if len(hole_pixels) < self.min_area_px:
+            return None
+        s0 = np.median(hole_pixels, axis=0)
+        tapes = t0[None, :]
+        around = _surround_colour(roi, mask, 2 * self.window_px + 4)
+        if around is not None and np.linalg.norm(s0 - around) > 0.75 * np.linalg.norm(around - t0):
+            # What split off is as far from the skin around the tape as the tape is: a patterned
+            # tape (stripes of several colours). The holes show the skin around the tape; the rest
+            # is tape of several colours, each pixel on the line from its own tape colour to the
+            # skin (kept only if the tape's colours are distinct, not one colour's shading).
+            pattern = _pattern_colours(tape_pixels, around)
+            if pattern is not None:
+                s0, tapes = pattern
+                t0 = tapes[0]
+        axis = s0 - t0
+        if float(axis @ axis) < self.min_contrast**2:
+            return None
+        return t0, s0, tapes
+
+    def _faint_colours(self, roi: NDArray[np.float32], mask: NDArray[np.uint8], inside: NDArray[np.bool_]
+                       ) -> tuple[NDArray[np.float32], FloatArray, FloatArray] | None:
+        """Colours of holes fainter than ``min_contrast`` (skin-like tape on skin), or None.
+
+        Too faint for Otsu's split of single pixels, such holes still show the skin around the
+        tape, so that is ``S``. The coverage's noise is measured on the tape itself — the spread
+        of its lower half, which holes do not reach (``σ_α = (median − 25th percentile)/0.674``;
+        JPEG's blotchy chroma noise escapes the image-wide estimate of :mod:`._noise`) — and the
+        region is smoothed (Gaussian, symmetric: centroids stay) by the least blur that brings
+        ``σ_α`` to ``faint_noise``. Returns the smoothed region, ``T`` and ``S``; None if there is
+        no skin around the mask, the contrast is under ``faint_contrast`` or no blur up to 2 px
+        brings the noise down to ``1.5 × faint_noise``.
+        """
+        around = _surround_colour(roi, mask, 2 * self.window_px + 4)
+        if around is None:
+            return None
+        best: tuple[float, NDArray[np.float32], FloatArray] | None = None
+        for blur_px in (0.0, 0.7, 1.0, 1.4, 2.0):
+            region = roi if blur_px == 0 else cv2.GaussianBlur(roi, (0, 0), blur_px, borderType=cv2.BORDER_REFLECT)
+            t0 = np.median(region[inside][::2], axis=0).astype(np.float64)
+            axis = around - t0
+            norm2 = float(axis @ axis)
+            if norm2 < self.faint_contrast**2:
+                return None
+            coverage = (region - t0.astype(np.float32)) @ (axis / norm2).astype(np.float32)  # (h, w)
+            tape = inside & (cv2.blur(coverage, (7, 7), borderType=cv2.BORDER_REFLECT) < 0.25)  # away from holes
+            if np.count_nonzero(tape) < 50:
+                return None
+            detail = (coverage - cv2.blur(coverage, (7, 7), borderType=cv2.BORDER_REFLECT))[tape]
+            noise = 1.4826 * float(np.median(np.abs(detail - np.median(detail))))
+            if best is None or noise < best[0]:
+                best = (noise, np.asarray(region, np.float32), t0)
+            if noise <= self.faint_noise:
+                break
+        assert best is not None
+        noise, region, t0 = best
+        if noise > 1.5 * self.faint_noise:
+            return None
+        return region, t0, around
 
     def _score_arcs(self, arcs: ArcHoles, edge_count: float) -> FloatArray:
         """Score of each arc-fitted hole, 0 for those that fail a test."""
@@ -393,6 +463,40 @@ def _fill_enclosed(mask: NDArray[np.uint8], max_area_px: float) -> NDArray[np.ui
     if not enclosed.any():
         return mask
     return np.where(enclosed[labels], np.uint8(1), mask).astype(np.uint8)
+
+
+def _peak_blobs(alpha: NDArray[np.float32], above: NDArray[np.bool_], n: int, labels: NDArray[np.int32],
+                stats: NDArray[np.int32], min_area_px: float) -> tuple[int, NDArray[np.int32], NDArray[np.int32]]:
+    """Faint holes' blobs: one per peak of the coverage smoothed at the hole scale.
+
+    Noise bridges faint neighbouring holes above the threshold, so each pixel of ``above`` goes
+    to its nearest peak (within a hole diameter ``d``, the typical blob's) of the coverage
+    smoothed by ``σ = d / 2√2`` (the scale at which a disc of diameter ``d`` responds most).
+    """
+    area = stats[1:, cv2.CC_STAT_AREA]
+    big_enough = area >= min_area_px
+    if np.count_nonzero(big_enough) < 3:
+        return n, labels, stats
+    d = 2.0 * math.sqrt(float(np.median(area[big_enough])) / math.pi)
+    smooth = cv2.GaussianBlur(alpha, (0, 0), d / (2.0 * math.sqrt(2.0)))
+    k = max(3, 2 * int(d / 2) + 1)
+    peaks = (smooth >= cv2.dilate(smooth, np.ones((k, k), np.uint8))) & above & (smooth > 0.35)
+    count, marks = cv2.connectedComponents(peaks.view(np.uint8), connectivity=8)
+    if count < 2:
+        return n, labels, stats
+    dist, nearest = cv2.distanceTransformWithLabels((marks == 0).view(np.uint8), cv2.DIST_L2, 5,
+                                                    labelType=cv2.DIST_LABEL_CCOMP)
+    # nearest holds the label of the nearest zero pixel's component (numbered by OpenCV): map it back
+    lookup = np.zeros(int(nearest.max()) + 1, dtype=np.int32)
+    lookup[nearest[marks > 0]] = marks[marks > 0]
+    out = np.where(above & (dist <= d), lookup[nearest], 0).astype(np.int32)
+    new_stats = np.zeros((count, 5), dtype=np.int32)
+    for index, box in enumerate(ndimage.find_objects(out), start=1):  # bounding boxes, as OpenCV's stats
+        if box is not None:
+            rows, cols = box
+            new_stats[index, :4] = cols.start, rows.start, cols.stop - cols.start, rows.stop - rows.start
+    new_stats[:, cv2.CC_STAT_AREA] = np.bincount(out.ravel(), minlength=count)[:count]
+    return count, out, new_stats
 
 
 def _split_necks(n: int, labels: NDArray[np.int32], stats: NDArray[np.int32],
@@ -526,8 +630,10 @@ def _line_distance(colour: FloatArray, t: FloatArray, s: FloatArray) -> FloatArr
     return perp / norm
 
 
-def _size_score(centres: FloatArray, area: FloatArray, reference: NDArray[np.bool_], k: int = 4) -> FloatArray:
-    """``min(r, 1/r)`` of each area against the median of its ``k`` nearest ``reference`` blobs, 0.45…0.8 → 0…1."""
+def _size_score(centres: FloatArray, area: FloatArray, reference: NDArray[np.bool_], k: int = 4,
+                lowest: float = 0.45) -> FloatArray:
+    """``min(r, 1/r)`` of each area against the median of its ``k`` nearest ``reference`` blobs,
+    ``lowest``…``lowest + 0.35`` → 0…1."""
     n = len(centres)
     ref_idx = np.flatnonzero(reference)
     if len(ref_idx) < 3:
@@ -538,7 +644,7 @@ def _size_score(centres: FloatArray, area: FloatArray, reference: NDArray[np.boo
     nearest = np.argpartition(d2, k - 1, axis=1)[:, :k]
     ref = np.median(area[ref_idx][nearest], axis=1)
     ratio = area / np.maximum(ref, 1e-9)
-    return np.clip((np.minimum(ratio, 1.0 / np.maximum(ratio, 1e-9)) - 0.45) / 0.35, 0.0, 1.0)
+    return np.clip((np.minimum(ratio, 1.0 / np.maximum(ratio, 1e-9)) - lowest) / 0.35, 0.0, 1.0)
 
 
 def _solidity(stats: NDArray[np.int32], labels: NDArray[np.int32], ids: NDArray[np.int64]) -> FloatArray:
