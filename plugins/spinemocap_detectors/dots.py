@@ -52,6 +52,12 @@ Inside the mask's bounding box (full resolution):
    ``keep_fitted=True``); its centres are biased when the blob merges with an occluder.
 
 Blobs scoring below ``min_score`` are dropped.
+
+**Faint holes** (skin-like tape on skin: step 1 finds less than ``min_contrast``): ``S`` is the
+skin around the mask, the region is smoothed just enough for the coverage's noise to reach
+``faint_noise``, blobs are split at the peaks of the coverage smoothed at the hole scale, and the
+solidity and size tests, which the noise makes ragged, only reject far from a disc
+(docs/detection.md#faint-tape-beige-on-skin).
 """
 
 from __future__ import annotations
@@ -104,6 +110,10 @@ class CentroidDotDetector:
         occluder: recall drops (97.1 → 94.2 % on ``heavy+blur+jpeg``)
     arc_min : share of the outline's 16 sectors bordering tape for a fit to count as centre-seen
     fill_px : regions up to this area that the mask encloses are added to it
+    faint_contrast, faint_noise : the faint-hole path, taken when step 1 finds less than
+        ``min_contrast`` (skin-like tape on skin; docs/detection.md#faint-tape-beige-on-skin): the
+        tape must still differ from the skin around it by ``faint_contrast`` RGB units, and the
+        region is smoothed until the coverage's noise is ``faint_noise``
     """
 
     def __init__(self, *, threshold: float = 0.5, min_area_px: float = 3.0, max_area_px: float = 5000.0,
@@ -333,11 +343,11 @@ class CentroidDotDetector:
         """Colours of holes fainter than ``min_contrast`` (skin-like tape on skin), or None.
 
         Too faint for Otsu's split of single pixels, such holes still show the skin around the
-        tape, so that is ``S``. The coverage's noise is measured on the tape itself — the spread
-        of its lower half, which holes do not reach (``σ_α = (median − 25th percentile)/0.674``;
-        JPEG's blotchy chroma noise escapes the image-wide estimate of :mod:`._noise`) — and the
-        region is smoothed (Gaussian, symmetric: centroids stay) by the least blur that brings
-        ``σ_α`` to ``faint_noise``. Returns the smoothed region, ``T`` and ``S``; None if there is
+        tape, so that is ``S``. The coverage's noise is measured on the tape itself, away from the
+        holes: ``σ_α`` = 1.4826 × the MAD of ``α`` minus its 7×7 mean (the shading across the tape
+        does not count; JPEG's blotchy chroma noise escapes the image-wide estimate of
+        :mod:`._noise`), and the region is smoothed (Gaussian, symmetric: centroids stay) by the
+        least blur that brings ``σ_α`` to ``faint_noise``. Returns the smoothed region, ``T`` and ``S``; None if there is
         no skin around the mask, the contrast is under ``faint_contrast`` or no blur up to 2 px
         brings the noise down to ``1.5 × faint_noise``.
         """
