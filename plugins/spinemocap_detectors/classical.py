@@ -56,7 +56,10 @@ Image = NDArray[np.uint8]
 Mask = NDArray[np.bool_]
 
 
+FAINT_CLUSTERS = 8
+"""Colour clusters per image when a faint tape is searched with its contrast raised."""
 FAINT_BITS = 7
+FAINT_TABLE: dict[str, float] = {"bits": FAINT_BITS, "smooth_bins": 1.5, "ratio": 0.5}
 """Colour-table bits (2 units per bin) when the tape was found only with its contrast raised
 (:func:`local_contrast`); the table is then smoothed by 1.5 bins and a colour is tape where the
 tape's count is at least half the rest's."""
@@ -177,6 +180,9 @@ class ClassicalTapeDetector:
         faint = not evidence.any()
         if faint:  # a tape nearly the skin's colour: search the images with their contrast raised
             searched = [local_contrast(image, self._scale_of(image)) for image in images]
+            # raised, the noise takes colours of its own: more clusters keep the tape's apart
+            options_faint = {**auto._options(), "n_clusters": max(self.n_clusters, FAINT_CLUSTERS)}
+            auto = ClassicalTapeDetector(**options_faint)  # type: ignore[arg-type]
             found = [auto.detect_with_evidence(image) for image in searched]
             evidence = np.array([score for _, score in found], dtype=np.float64)
         if not evidence.any():
@@ -192,7 +198,7 @@ class ClassicalTapeDetector:
         if faint and "bits" not in options:
             # the tape's colours lie next to the skin's: finer bins, and the overlap called tape
             # (the masks' perforation and component tests, not the colour, then tell skin apart)
-            options = {**options, "bits": FAINT_BITS, "smooth_bins": 1.5, "ratio": 0.5}
+            options = {**options, **FAINT_TABLE}
         learned = self.fit([images[i] for i in picks], [found[i][0] for i in picks], **options)
         covered = learned._coverage([images[i] for i in picks])
         if covered > self.max_tape_frac:
@@ -232,6 +238,7 @@ class ClassicalTapeDetector:
         t0 = time.perf_counter()
         images: list[Image] = []
         masks: list[Mask] = []
+        table: dict[str, float] = {}
         for path in map(Path, data):
             if path.is_dir() and (path / "calibration.toml").is_file() and not (path / "ground_truth").is_dir():
                 session_images: list[Image] = []
@@ -243,9 +250,11 @@ class ClassicalTapeDetector:
                         if load_progress is not None:
                             load_progress(str(path), done, len(frames))
                 try:
-                    _learned, picks, found = self._learn(session_images)
+                    learned, picks, found = self._learn(session_images)
                 except ValueError:  # no tape found in this session: it adds nothing
                     continue
+                if learned.colour is not None and learned.colour.bits == FAINT_BITS:
+                    table = FAINT_TABLE  # a faint tape (docs/detection.md): its finer table
                 images.extend(session_images[i] for i in picks)
                 masks.extend(found)
             else:
@@ -255,7 +264,8 @@ class ClassicalTapeDetector:
         if not any(mask.any() for mask in masks):
             raise InputError("no tape in the training images (no mask has tape pixels)")
         quiet = [denoised(check_image(image)) for image in images]
-        lut = fit_histogram_lut(quiet, masks, source=f"{len(images)} images of " + ", ".join(map(str, data)))
+        lut = fit_histogram_lut(quiet, masks, source=f"{len(images)} images of " + ", ".join(map(str, data)),
+                                **table)  # type: ignore[arg-type]
         save_colour_lut(out, lut)
         return TrainReport(epochs_done=1, stopped_by_time=False, elapsed_s=time.perf_counter() - t0, weights=out)
 
