@@ -59,10 +59,10 @@ Mask = NDArray[np.bool_]
 FAINT_CLUSTERS = 8
 """Colour clusters per image when a faint tape is searched with its contrast raised."""
 FAINT_BITS = 7
+"""Colour-table bits (128 levels, 2 units per bin) of a tape found only with its contrast raised."""
 FAINT_TABLE: dict[str, float] = {"bits": FAINT_BITS, "smooth_bins": 1.5, "ratio": 0.5}
-"""Colour-table bits (2 units per bin) when the tape was found only with its contrast raised
-(:func:`local_contrast`); the table is then smoothed by 1.5 bins and a colour is tape where the
-tape's count is at least half the rest's."""
+"""Such a tape's :func:`~spinemocap_detectors.colour.fit_histogram_lut` options: 7 bits, smoothed by
+1.5 bins, a colour is tape where the tape's count is at least half the rest's."""
 LOCAL_SPREAD = 40.0
 """Robust spread of :func:`local_contrast`'s output, 8-bit units."""
 
@@ -166,6 +166,11 @@ class ClassicalTapeDetector:
         Then one round of self-training: the learned model detects every image (it also finds
         the tape where the clustering saw too few perforations) and is refitted on all images
         where it found tape, unless that more than doubles the share of pixels it calls tape.
+        When the clustering finds the tape in no image (a tape nearly the skin's colour: beige on
+        skin), the images are searched again with their contrast raised (:func:`local_contrast`,
+        ``FAINT_CLUSTERS`` clusters), the masks' colours are compared there, and the model is
+        fitted on the images themselves with the finer ``FAINT_TABLE``
+        (docs/detection.md#faint-tape-beige-on-skin).
         Raises ValueError if no image shows the tape, or if the learned colour covers more than
         ``max_tape_frac`` of those images (not a tape).
         """

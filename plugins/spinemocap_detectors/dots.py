@@ -347,9 +347,9 @@ class CentroidDotDetector:
         holes: ``σ_α`` = 1.4826 × the MAD of ``α`` minus its 7×7 mean (the shading across the tape
         does not count; JPEG's blotchy chroma noise escapes the image-wide estimate of
         :mod:`._noise`), and the region is smoothed (Gaussian, symmetric: centroids stay) by the
-        least blur that brings ``σ_α`` to ``faint_noise``. Returns the smoothed region, ``T`` and ``S``; None if there is
-        no skin around the mask, the contrast is under ``faint_contrast`` or no blur up to 2 px
-        brings the noise down to ``1.5 × faint_noise``.
+        least blur that brings ``σ_α`` to ``faint_noise``. Returns the smoothed region, ``T`` and
+        ``S``; None if there is no skin around the mask, the contrast is under ``faint_contrast``
+        or no blur up to 2 px brings the noise down to ``1.5 × faint_noise``.
         """
         around = _surround_colour(roi, mask, 2 * self.window_px + 4)
         if around is None:
