@@ -217,6 +217,17 @@ def test_beige_tape_on_skin_is_found_and_tracked(tmp_path: Path) -> None:
         dist = np.linalg.norm(found.centres_px[:, None] - gt.projected_px[1, :, c][None], axis=2)
         assert int((dist.min(axis=0) < 1.0).sum()) >= 12  # of 22; measured 15-20
         assert int((dist.min(axis=1) >= 2.0).sum()) == 0  # nothing that is not a hole
+    # the same capture as PNG (no JPEG noise): the raised contrast's noise patches once made the
+    # skin's component pass for tape (a 61 000 px mask won the learning; 'covers 32 %' refused it)
+    png = tmp_path / "beige-png"
+    make_capture(png, n_frames=2, seed=0, **_capture_kwargs({**condition.settings(), "image_format": "png"}))
+    with open_session(png) as s:
+        png_frames = [s.read_frame(f) for f in range(2)]
+    png_tape = ClassicalTapeDetector().learn([image for images in png_frames for image in images])
+    png_truth = load_ground_truth(png)
+    for c in (2, 3):
+        mask, truth = png_tape.detect(png_frames[1][c]), png_truth.tape_mask(c, 1)
+        assert (mask & truth).sum() / (mask | truth).sum() >= 0.85  # measured 0.94-0.95
     result = track(session, tmp_path / "beige.npz")
     report = evaluate(result, session)
     # before: every frame failed ("the tape was found in none of the images")

@@ -106,6 +106,9 @@ class ClassicalTapeDetector:
         round occluders in front of it, whose shading leaves hole-like patches: ≤ 0.04)
     max_surround : … and whose holes look like its surroundings (:class:`LatticeEvidence`
         ``surround`` at most this)
+    lattice_pieces : without a colour model, keep only the components whose own perforations
+        pass that lattice test (the faint-tape search; default False: every tape-like component
+        of the tape's colour)
     """
 
     def __init__(self, *, weights: str | Path | None = None, colour: ColourLut | None = None,
@@ -114,7 +117,8 @@ class ClassicalTapeDetector:
                  min_hole_px: float = 5.0, hole_contrast: float = 15.0,
                  density_range: tuple[float, float] = (0.02, 0.6), min_auto_holes: int = 5,
                  merge_distance: float = 20.0, lattice_ratio: float = 3.0, colour_tolerance: float = 0.4,
-                 min_lattice_density: float = 0.05, max_surround: float = 0.5) -> None:
+                 min_lattice_density: float = 0.05, max_surround: float = 0.5,
+                 lattice_pieces: bool = False) -> None:
         if weights is not None and colour is not None:
             raise ValueError("give weights or colour, not both")
         if scale is not None and scale < 1:
@@ -135,6 +139,7 @@ class ClassicalTapeDetector:
         self.colour_tolerance = float(colour_tolerance)
         self.min_lattice_density = float(min_lattice_density)
         self.max_surround = float(max_surround)
+        self.lattice_pieces = bool(lattice_pieces)
 
     def _options(self) -> dict[str, object]:
         return {"scale": self.scale, "n_clusters": self.n_clusters, "min_area_frac": self.min_area_frac,
@@ -143,7 +148,7 @@ class ClassicalTapeDetector:
                 "density_range": self.density_range, "min_auto_holes": self.min_auto_holes,
                 "merge_distance": self.merge_distance, "lattice_ratio": self.lattice_ratio,
                 "colour_tolerance": self.colour_tolerance, "min_lattice_density": self.min_lattice_density,
-                "max_surround": self.max_surround}
+                "max_surround": self.max_surround, "lattice_pieces": self.lattice_pieces}
 
     # -- learning -------------------------------------------------------------------------------
     def with_colour(self, colour: ColourLut | None) -> ClassicalTapeDetector:
@@ -186,7 +191,9 @@ class ClassicalTapeDetector:
         if faint:  # a tape nearly the skin's colour: search the images with their contrast raised
             searched = [local_contrast(image, self._scale_of(image)) for image in images]
             # raised, the noise takes colours of its own: more clusters keep the tape's apart
-            options_faint = {**auto._options(), "n_clusters": max(self.n_clusters, FAINT_CLUSTERS)}
+            # and the noise's patches pass for perforations: keep only the pieces that are a lattice
+            options_faint = {**auto._options(), "n_clusters": max(self.n_clusters, FAINT_CLUSTERS),
+                             "lattice_pieces": True}
             auto = ClassicalTapeDetector(**options_faint)  # type: ignore[arg-type]
             found = [auto.detect_with_evidence(image) for image in searched]
             evidence = np.array([score for _, score in found], dtype=np.float64)
@@ -325,6 +332,16 @@ class ClassicalTapeDetector:
                     best, best_score = members, evidence.holes
         return (None, 0) if best is None else (np.isin(labels, best), best_score)
 
+    def _lattice_like(self, perf: Perforations, small: Image) -> NDArray[np.bool_]:
+        """Per component of ``perf``: whether its own perforations are a lattice (:meth:`auto_evidence`'s test)."""
+        ok = np.zeros(len(perf.count), dtype=bool)
+        for index in np.flatnonzero(perf.count >= self.min_auto_holes).tolist():
+            evidence = lattice_evidence(perf, index, small, lattice_ratio=self.lattice_ratio,
+                                        colour_tolerance=self.colour_tolerance)
+            ok[index] = (evidence.holes >= self.min_auto_holes and evidence.density >= self.min_lattice_density
+                         and evidence.surround <= self.max_surround)
+        return ok
+
     def _tape_like(self, perf: Perforations, n_pixels: int) -> NDArray[np.bool_]:
         area, density = perf.area, perf.density
         lo, hi = self.density_range
@@ -400,6 +417,8 @@ class ClassicalTapeDetector:
             area = perf.area
             # tape-like at this resolution, or small enough to check at full resolution cheaply
             judged = self._tape_like(perf, n_pixels) | (area <= 0.01 * n_pixels) | (min_holes == 0)
+            if self.lattice_pieces:  # only the pieces that are perforated tape themselves
+                judged &= self._lattice_like(perf, small)
         else:  # a learned colour is evidence enough here; pieces are checked at full resolution
             _, comp, comp_stats, _ = cv2.connectedComponentsWithStats(closed, connectivity=8)
             components, stats = np.asarray(comp, np.int32), np.asarray(comp_stats, np.int32)
