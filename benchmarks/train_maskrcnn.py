@@ -75,20 +75,15 @@ def render(work: Path, n_train: int, frames: int, test_frames: int, n_tune: int 
     from spinemocap.synth import make_capture
 
     t0 = time.perf_counter()
-    for i in range(n_tune):
-        out = work / "tune" / f"t{i:02d}"
-        settings = tune_settings(i)
-        if not (out / "ground_truth" / "ground_truth.json").is_file():
-            make_capture(out, n_frames=frames, seed=3000 + i, overwrite=True, **_capture_kwargs(settings))
-            (out / "settings.json").write_text(json.dumps(settings, indent=1), encoding="utf-8")
-        print(f"tune {i + 1}/{n_tune} {time.perf_counter() - t0:.0f} s", flush=True)
-    for i in range(n_train):
-        out = work / "train" / f"c{i:02d}"
-        settings = train_settings(i)
-        if not (out / "ground_truth" / "ground_truth.json").is_file():
-            make_capture(out, n_frames=frames, seed=1000 + i, overwrite=True, **_capture_kwargs(settings))
-            (out / "settings.json").write_text(json.dumps(settings, indent=1), encoding="utf-8")
-        print(f"train {i + 1}/{n_train} {time.perf_counter() - t0:.0f} s", flush=True)
+    for kind, folder, prefix, count, settings_of, seed in (("tune", "tune", "t", n_tune, tune_settings, 3000),
+                                                           ("train", "train", "c", n_train, train_settings, 1000)):
+        for i in range(count):
+            out = work / folder / f"{prefix}{i:02d}"
+            settings = settings_of(i)
+            if not (out / "ground_truth" / "ground_truth.json").is_file():
+                make_capture(out, n_frames=frames, seed=seed + i, overwrite=True, **_capture_kwargs(settings))
+                (out / "settings.json").write_text(json.dumps(settings, indent=1), encoding="utf-8")
+            print(f"{kind} {i + 1}/{count} {time.perf_counter() - t0:.0f} s", flush=True)
     by_name = {c.name: c for c in CONDITIONS}
     for name in TEST_CONDITIONS:
         out = work / "test" / name

@@ -37,6 +37,7 @@ from spinemocap.api import InputError
 from spinemocap_detectors._morphology import disc, enclosed_holes, fill_holes, hole_labels, u8
 from spinemocap_detectors._noise import blur_for, denoised, noise_sigma, smoothed
 from spinemocap_detectors._perforations import (
+    LatticeEvidence,
     Perforations,
     find_perforations,
     lattice_evidence,
@@ -327,8 +328,7 @@ class ClassicalTapeDetector:
             for index in np.flatnonzero(self._tape_like(perf, label_img.size) & (perf.count > best_score)):
                 evidence = lattice_evidence(perf, int(index), colours, lattice_ratio=self.lattice_ratio,
                                             colour_tolerance=self.colour_tolerance)
-                if (evidence.holes > best_score and evidence.density >= self.min_lattice_density
-                        and evidence.surround <= self.max_surround):
+                if evidence.holes > best_score and self._lattice_ok(evidence):
                     best, best_score = members, evidence.holes
         return (None, 0) if best is None else (np.isin(labels, best), best_score)
 
@@ -338,9 +338,12 @@ class ClassicalTapeDetector:
         for index in np.flatnonzero(perf.count >= self.min_auto_holes).tolist():
             evidence = lattice_evidence(perf, index, small, lattice_ratio=self.lattice_ratio,
                                         colour_tolerance=self.colour_tolerance)
-            ok[index] = (evidence.holes >= self.min_auto_holes and evidence.density >= self.min_lattice_density
-                         and evidence.surround <= self.max_surround)
+            ok[index] = evidence.holes >= self.min_auto_holes and self._lattice_ok(evidence)
         return ok
+
+    def _lattice_ok(self, evidence: LatticeEvidence) -> bool:
+        """Lattice holes that cover enough of their component and look like its surroundings."""
+        return evidence.density >= self.min_lattice_density and evidence.surround <= self.max_surround
 
     def _tape_like(self, perf: Perforations, n_pixels: int) -> NDArray[np.bool_]:
         area, density = perf.area, perf.density
@@ -370,7 +373,7 @@ class ClassicalTapeDetector:
             return None
         image = check_image(image)
         h, w = image.shape[:2]
-        scale = self.scale if self.scale is not None else max(1, round(max(h, w) / 612))
+        scale = self._scale_of(image)
         x0, y0 = max(0, box[0] - box[0] % scale), max(0, box[1] - box[1] % scale)
         x1 = x0 + (min(w, box[2]) - x0) // scale * scale
         y1 = y0 + (min(h, box[3]) - y0) // scale * scale
@@ -394,7 +397,7 @@ class ClassicalTapeDetector:
         """:meth:`detect_with_evidence` of an image already smoothed to the working noise level."""
         h, w = image.shape[:2]
         out = np.zeros((h, w), dtype=bool)
-        scale = self.scale if self.scale is not None else max(1, round(max(h, w) / 612))
+        scale = self._scale_of(image)
         small_w, small_h = max(1, w // scale), max(1, h // scale)
         small = u8(cv2.resize(image, (small_w, small_h), interpolation=cv2.INTER_LINEAR)) if scale > 1 else image
         evidence = 0

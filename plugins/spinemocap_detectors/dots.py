@@ -363,10 +363,11 @@ class CentroidDotDetector:
             if norm2 < self.faint_contrast**2:
                 return None
             coverage = (region - t0.astype(np.float32)) @ (axis / norm2).astype(np.float32)  # (h, w)
-            tape = inside & (cv2.blur(coverage, (7, 7), borderType=cv2.BORDER_REFLECT) < 0.25)  # away from holes
+            local = cv2.blur(coverage, (7, 7), borderType=cv2.BORDER_REFLECT)
+            tape = inside & (local < 0.25)  # away from the holes
             if np.count_nonzero(tape) < 50:
                 return None
-            detail = (coverage - cv2.blur(coverage, (7, 7), borderType=cv2.BORDER_REFLECT))[tape]
+            detail = (coverage - local)[tape]
             noise = 1.4826 * float(np.median(np.abs(detail - np.median(detail))))
             if best is None or noise < best[0]:
                 best = (noise, np.asarray(region, np.float32), t0)
