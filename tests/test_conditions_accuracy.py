@@ -112,13 +112,17 @@ def test_a_cold_started_first_frame_is_refitted_from_the_next(tmp_path: Path) ->
         error = np.linalg.norm(result.positions_m - gt.dots_m[result.frames], axis=-1)  # type: ignore[attr-defined]
         return float(np.nanmax(error)) * 1000.0
 
-    once = track(session, tmp_path / "once.npz", backward_refit=False)
-    again = track(session, tmp_path / "again.npz")
-    # frame 0's template search puts the relief's tape a row off (14.4 mm); frame 1, warm-started,
-    # is right, and frame 0 refitted from it has a lower MRF2 energy
+    # the dot detector's size test by area alone drops the furrow's obliquely seen holes; with
+    # them missing, frame 0's template search puts the relief's tape a row off (14.4 mm); frame 1,
+    # warm-started, is right, and frame 0 refitted from it has a lower MRF2 energy (with every
+    # hole found the cold start is right by itself: 1.4 mm worst)
+    area_only = {"dot_detector_options": {"foreshortened": False}}
+    once = track(session, tmp_path / "once.npz", backward_refit=False, **area_only)
+    again = track(session, tmp_path / "again.npz", **area_only)
     assert worst_mm(once) > 5.0
     assert worst_mm(again) < 3.0
     assert evaluate(again, session).label_accuracy == 1.0
+    assert worst_mm(track(session, tmp_path / "default.npz", backward_refit=False)) < 3.0
 
 
 def test_dots_seen_by_four_cameras_sit_on_a_relieved_back(tmp_path: Path) -> None:

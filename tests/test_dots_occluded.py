@@ -84,5 +84,8 @@ def test_partly_hidden_holes_are_found_at_their_centres(occluded: Path) -> None:
 
 
 def test_arc_fits_are_what_finds_them(occluded: Path) -> None:
+    # measured: partly hidden 26 of 36 with arc fits, 18 of 36 without (14 of 35 before the size
+    # test also judged a blob by its long axis, which keeps the free fits of cut holes)
+    with_arcs = _score(occluded, CentroidDotDetector())
     without = _score(occluded, CentroidDotDetector(arcs=False))
-    assert without["partial_recall"] < 0.5, without
+    assert without["partial_recall"] <= with_arcs["partial_recall"] - 0.15, (with_arcs, without)

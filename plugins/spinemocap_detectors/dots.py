@@ -24,7 +24,11 @@ Inside the mask's bounding box (full resolution):
 6. **Score of a whole hole** in [0, 1]: the product of
    ``ring`` — ``(share − 0.5)/0.4`` clipped: a hole touched by an occluder is less certain;
    ``size`` — area against the median of its 4 nearest whole (or fitted) blobs: ``min(r, 1/r)``
-   mapped so 0.45…0.8 scores 0…1 (fragments and merged neighbours);
+   mapped so 0.45…0.8 scores 0…1 (fragments and merged neighbours); the same for the area of the
+   disc on the blob's long axis (``π (2a)²/4``, ``a`` the second moments' semi-major axis: the
+   hole's diameter, whatever the foreshortening), and for a whole blob whose edge an ellipse fits
+   (RMS ≤ 0.25 px; a fragment cut along a chord does not) the better of the two counts — a hole
+   seen obliquely beside face-on ones (the far wall of a spinal furrow) is no fragment;
    ``colour`` — how close the core colour lies to the line T–S (specular spots are white, not skin),
    times *flatness*: the spread (standard deviation) of ``α_b`` over the blob's pixels 1 px inside
    its edge is ≤ ``L = max(0.12, 2.5 × the image's median spread)`` for 1, falling to 0 at
@@ -114,13 +118,15 @@ class CentroidDotDetector:
         ``min_contrast`` (skin-like tape on skin; docs/detection.md#faint-tape-beige-on-skin): the
         tape must still differ from the skin around it by ``faint_contrast`` RGB units, and the
         region is smoothed until the coverage's noise is ``faint_noise``
+    foreshortened : a whole, elliptical blob may pass the size test by its long axis (step 6;
+        default True; False: by its area alone, the detector before it)
     """
 
     def __init__(self, *, threshold: float = 0.5, min_area_px: float = 3.0, max_area_px: float = 5000.0,
                  window_px: int = 2, min_score: float = 0.65, min_contrast: float = 12.0,
                  min_arc: float = 0.6, split: bool = True, arcs: bool = True, keep_fitted: bool = False,
                  keep_hidden: bool = True, arc_min: float = 0.56, fill_px: float = 600.0,
-                 faint_contrast: float = 3.0, faint_noise: float = 0.2) -> None:
+                 faint_contrast: float = 3.0, faint_noise: float = 0.2, foreshortened: bool = True) -> None:
         self.threshold = float(threshold)
         self.min_area_px = float(min_area_px)
         self.max_area_px = float(max_area_px)
@@ -136,6 +142,7 @@ class CentroidDotDetector:
         self.fill_px = float(fill_px)
         self.faint_contrast = float(faint_contrast)
         self.faint_noise = float(faint_noise)
+        self.foreshortened = bool(foreshortened)
         self.arc_margin_px = 16  # ROI margin: centres of holes cut off by the mask's edge
 
     def detect(self, image: NDArray[np.uint8], mask: NDArray[np.bool_]) -> Dots2D:
@@ -255,14 +262,28 @@ class CentroidDotDetector:
         whole = ok[1:] & (((arc >= 0.875) & (ring_score >= 0.7)) | (ring_score >= 0.95))
         partial = ok[1:] & ~whole & (arc >= self.min_arc)
         fitted = _fit_partial(edge_xy, edge_label, np.flatnonzero(partial) + 1, centres)
+        # the hole's size by its area or by the disc of its long axis, whichever fits its neighbours
+        # better: a round hole seen obliquely is an ellipse whose long axis keeps the hole's
+        # diameter, so a foreshortened hole beside face-on ones (a back's relief) is no fragment
+        spread_xy = 0.5 * (cxx + cyy)[1:]
+        major_var = spread_xy + np.sqrt(np.maximum((0.5 * (cxx - cyy)[1:]) ** 2 + cxy[1:] ** 2, 0.0))
+        disc_px = 4.0 * np.pi * major_var  # π (2a)² / 4 with a = 2 √λ_max the semi-major axis
         fit_ok = np.zeros(len(centres), dtype=bool)
-        for b, (centre, ellipse_area, fit_score) in fitted.items():
+        for b, (centre, ellipse_area, fit_score, major_px) in fitted.items():
             centres[b - 1] = centre
             area_px[b - 1] = ellipse_area
+            disc_px[b - 1] = 0.25 * np.pi * major_px**2
             fit_ok[b - 1] = fit_score > 0
             solidity_score[b - 1] = fit_score  # notches are expected on a cut hole; the fit judges it
-        size_score = _size_score(centres, area_px, whole if np.count_nonzero(whole) >= 3 else whole | fit_ok,
-                                 lowest=FAINT_SIZE_RATIO if faint else 0.45)
+        references = whole if np.count_nonzero(whole) >= 3 else whole | fit_ok
+        lowest = FAINT_SIZE_RATIO if faint else 0.45
+        size_score = _size_score(centres, area_px, references, lowest=lowest)
+        by_axis = _size_score(centres, disc_px, references, lowest=lowest)
+        oblique = np.flatnonzero(whole & (by_axis > size_score)) if self.foreshortened else np.zeros(0, int)
+        if len(oblique):  # only a whole ellipse may plead foreshortening: not a fragment cut along a chord
+            shape = _fit_partial(edge_xy, edge_label, oblique + 1, centres)
+            ellipse_q = np.array([shape[b + 1][2] if b + 1 in shape else 0.0 for b in oblique])
+            size_score[oblique] = np.where(ellipse_q >= 0.5, by_axis[oblique], size_score[oblique])
         colour_score = colour_score * flat_score
         partial_q = size_score * colour_score * solidity_score  # solidity_score holds the fit quality here
         partial_ok = fit_ok & (size_score >= 0.25) & (solidity_score >= 0.25)
@@ -598,13 +619,14 @@ def _arc_coverage(points: FloatArray, labels: NDArray[np.int64], centres: FloatA
 
 
 def _fit_partial(points: FloatArray, labels: NDArray[np.int64], blobs: NDArray[np.int64],
-                 centres: FloatArray) -> dict[int, tuple[FloatArray, float, float]]:
-    """Ellipse fits to the tape-bordered edge of partly hidden holes: blob → (centre, area, quality).
+                 centres: FloatArray) -> dict[int, tuple[FloatArray, float, float, float]]:
+    """Ellipse fits to the tape-bordered edge of partly hidden holes: blob → (centre, area, quality,
+    major axis px).
 
     Quality is 1 − RMS radial residual / 0.5 px (clipped to [0, 1]); fits with fewer than 8
     points, a centre off the blob's box, or a residual above 0.5 px score 0.
     """
-    out: dict[int, tuple[FloatArray, float, float]] = {}
+    out: dict[int, tuple[FloatArray, float, float, float]] = {}
     if not len(blobs):
         return out
     order = np.argsort(labels, kind="stable")
@@ -627,7 +649,7 @@ def _fit_partial(points: FloatArray, labels: NDArray[np.int64], blobs: NDArray[n
         radius = np.hypot(local[:, 0] / (w / 2), local[:, 1] / (h / 2))
         residual = float(np.sqrt(np.mean((radius - 1.0) ** 2))) * 0.25 * (w + h)
         quality = float(np.clip(1.0 - residual / 0.5, 0.0, 1.0))
-        out[b] = (np.array([ex, ey]), float(np.pi * w * h / 4), quality)
+        out[b] = (np.array([ex, ey]), float(np.pi * w * h / 4), quality, float(max(w, h)))
     return out
 
 

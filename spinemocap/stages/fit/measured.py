@@ -67,11 +67,13 @@ def _refine(projector: Projector, x: FloatArray, target: FloatArray, weight: Flo
     return x
 
 
-def measure_dots(problem: FitProblem, projector: Projector, blobs: IntArray, w: Mrf2Weights) -> MeasuredDots:
+def measure_dots(problem: FitProblem, projector: Projector, blobs: IntArray, w: Mrf2Weights,
+                 view_weight: FloatArray | None = None) -> MeasuredDots:
     """Triangulate each dot's associated blobs ``(C, D)`` (blob index, −1 none) and decide which are measured.
 
     The triangulation minimises the reprojection error weighted by each blob's quality score to
-    the power ``blob_score_power`` (as MRF2's blob term), from the DLT of all its blobs.
+    the power ``blob_score_power`` (as MRF2's blob term) times ``view_weight (C, D)`` (the
+    blobs' coverage weights; default 1), from the DLT of all its blobs.
     """
     n_c, n_d = blobs.shape
     target = np.full((n_c, n_d, 2), np.nan)
@@ -87,7 +89,8 @@ def measure_dots(problem: FitProblem, projector: Projector, blobs: IntArray, w: 
     x = np.full((n_d, 3), np.nan)
     x[many] = problem.rig.triangulate(target[:, many]) * 1000.0
     ok = many & np.all(np.isfinite(x), axis=1)
-    weight = np.where(blobs >= 0, np.maximum(np.clip(score, 0.0, 1.0) ** (0.5 * w.blob_score_power), 1e-2), 0.0)[:, ok]
+    quality = np.clip(score, 0.0, 1.0) ** w.blob_score_power * (1.0 if view_weight is None else view_weight)
+    weight = np.where(blobs >= 0, np.maximum(np.sqrt(quality), 1e-2), 0.0)[:, ok]
     x[ok] = _refine(projector, x[ok], target[:, ok], weight)
     r = projector.project(x[ok]) - target[:, ok]  # (C, K, 2)
     sq = np.nansum(np.sum(r * r, axis=-1), axis=0)
@@ -126,3 +129,28 @@ def relief_steps(measured: MeasuredDots, geo: EdgeGeometry, xy_mm: FloatArray, n
     vals = np.where(near, step_m[None, :], np.nan)
     steps[have] = np.nanmedian(vals[have], axis=1)
     return steps, have
+
+
+def trusted_normals(measured: MeasuredDots, edges: IntArray, normals: FloatArray,
+                    agree_deg: float = 5.0) -> FloatArray:
+    """``normals (D, 3)`` where a second estimate agrees with them within ``agree_deg``, NaN elsewhere.
+
+    The second estimate is the normal of the plane through a dot's own and its edge neighbours'
+    triangulations (the measured ones; at least three, not in a line). On a back with relief the
+    tape frame's normal (one per row) is 20–30° off on a furrow's walls while that plane tilts
+    with them; where the two agree (the furrow's floor, a smooth back) the normal is good to a few
+    degrees — what judging a blob's coverage (:mod:`spinemocap.stages.fit.coverage`) needs."""
+    n_d = len(normals)
+    member = np.zeros((n_d, n_d), dtype=bool)
+    member[np.arange(n_d), np.arange(n_d)] = True
+    member[edges[:, 0], edges[:, 1]] = member[edges[:, 1], edges[:, 0]] = True
+    member &= measured.measured[None, :]
+    count = member.sum(axis=1)
+    x = np.nan_to_num(measured.positions_mm)
+    centre = (member @ x) / np.maximum(count, 1)[:, None]
+    d = np.where(member[..., None], x[None, :, :] - centre[:, None, :], 0.0)  # (D, D, 3)
+    values, vectors = np.linalg.eigh(np.einsum("dki,dkj->dij", d, d))
+    planar = (count >= 3) & (values[:, 1] > 0.05 * values[:, 2])  # not three points in a line
+    cos = np.abs(np.sum(vectors[:, :, 0] * normals, axis=1))
+    agree = planar & (cos >= np.cos(np.deg2rad(agree_deg)))
+    return np.where(agree[:, None], normals, np.nan)

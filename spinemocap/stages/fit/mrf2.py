@@ -56,9 +56,15 @@ from spinemocap.optim.lm import (
     scatter_hessian,
 )
 from spinemocap.optim.pbp import ParticleBP, PbpSchedule
+from spinemocap.stages.fit.coverage import (
+    blob_diameters,
+    coverage_weights,
+    hole_coverage,
+    tolerated_coverage,
+)
 from spinemocap.stages.fit.frames import local_frames
 from spinemocap.stages.fit.image_cost import ImageCost, build_image_cost, values_at
-from spinemocap.stages.fit.measured import MeasuredDots, measure_dots, relief_steps
+from spinemocap.stages.fit.measured import MeasuredDots, measure_dots, relief_steps, trusted_normals
 from spinemocap.stages.fit.problem import EdgeGeometry, FitProblem, edge_geometry, edge_normals
 from spinemocap.stages.fit.weights import Mrf2Weights
 
@@ -135,6 +141,8 @@ class _Setup:
     offset_e: FloatArray  # (E, 3) expected x_t − x_s: the layout vector in the local frame, length d_st
     gate_px: FloatArray  # (C, D)
     normals: FloatArray  # (D, 3)
+    positions: FloatArray  # (D, 3) mm: the configuration the frames and visibilities were taken from
+    trusted_normals: FloatArray  # (D, 3) normals good enough to judge a blob's coverage (NaN: not)
 
 
 def clean_views(image: ImageCost, projector: Projector, positions: FloatArray, dot_diameter_mm: float) -> BoolArray:
@@ -178,9 +186,27 @@ def measure(problem: FitProblem, projector: Projector, positions: FloatArray, w:
     the residual test that makes a dot measured."""
     if w.measured_residual_ratio <= 0:
         return MeasuredDots.none(len(positions))
-    _, visible, gate = _views(problem, projector, positions, w)
+    frames, visible, gate = _views(problem, projector, positions, w)
     blobs = associate_blobs(problem, projector.project(positions), visible, 2.0 * gate)
-    return measure_dots(problem, projector, blobs, w)
+    measured = measure_dots(problem, projector, blobs, w)
+    if not w.coverage_weighting or not measured.measured.any():
+        return measured
+    # again, each blob weighted by how much of its hole it shows, judged on the measured surface
+    edges = edge_geometry(problem.layout, solid_only=True).edges
+    at = measured.start(positions)
+    normals = trusted_normals(measured, edges, frames[2])
+    return measure_dots(problem, projector, blobs, w, blob_coverage(problem, projector, at, normals, blobs, w))
+
+
+def blob_coverage(problem: FitProblem, projector: Projector, positions: FloatArray, normals: FloatArray,
+                  blobs: IntArray, w: Mrf2Weights) -> FloatArray:
+    """Per camera and dot ``(C, D)`` the associated blob's coverage weight
+    (:func:`~spinemocap.stages.fit.coverage.coverage_weights`; 1 without ``coverage_weighting``)."""
+    if not w.coverage_weighting:
+        return np.ones(blobs.shape)
+    coverage, radius = hole_coverage(projector, positions, normals, problem.layout.dot_diameter_mm,
+                                     blob_diameters(problem.detections.dots, blobs))
+    return coverage_weights(tolerated_coverage(coverage), radius, w.measured_floor_px)
 
 
 def _setup(problem: FitProblem, projector: Projector, positions: FloatArray, stretch: FloatArray,
@@ -207,7 +233,9 @@ def _setup(problem: FitProblem, projector: Projector, positions: FloatArray, str
     image_w = w.image_weight * seen.astype(float)
     np.add.at(image_w.T, e[:, 0], (w.theta5 * vis_edge * prior_e).T)
     np.add.at(image_w.T, e[:, 1], (w.theta5 * vis_edge * prior_e).T)
-    return _Setup(geo, visible, vis_edge, prior_e, image_w, normal_e, step, alpha, local, offset, gate, normal)
+    surface = np.full_like(normal, np.nan) if measured is None else trusted_normals(measured, e, normal)
+    return _Setup(geo, visible, vis_edge, prior_e, image_w, normal_e, step, alpha, local, offset, gate, normal,
+                  positions, surface)
 
 
 def _huber(d: FloatArray, delta: float) -> FloatArray:
@@ -250,7 +278,8 @@ class _Mrf2Objective:
             score[c, have] = dots.score[blobs[c, have]]
         self.target = target
         self.has_blob = np.isfinite(target[..., 0]) & setup.visible
-        self.blob_w = w.blob_weight * np.clip(score, 0.0, 1.0) ** w.blob_score_power * self.has_blob
+        self.blob_w = (w.blob_weight * np.clip(score, 0.0, 1.0) ** w.blob_score_power * self.has_blob
+                       * blob_coverage(problem, projector, setup.positions, setup.trusted_normals, blobs, w))
         e = setup.geo.edges
         self.index_e = np.concatenate([block_indices(e[:, 0], 3), block_indices(e[:, 1], 3)], axis=1)  # (E, 6)
         self.index_d = block_indices(np.arange(n_d), 3)
@@ -407,6 +436,7 @@ class _Mrf2Model:
         n_c = projector.n_cams
         self.blob_px = np.full((n_c, self.n_nodes, k_blobs, 2), np.nan)
         score = np.zeros((n_c, self.n_nodes))
+        nearest = np.full((n_c, self.n_nodes), -1, dtype=np.int64)
         for c, dots in enumerate(problem.detections.dots):
             if len(dots) == 0:
                 continue
@@ -416,8 +446,10 @@ class _Mrf2Model:
             close = np.take_along_axis(d, near, axis=1) < 3.0 * setup.gate_px[c][:, None]
             self.blob_px[c, :, :k] = np.where(close[..., None], dots.centres_px[near], np.nan)
             score[c] = np.where(close[:, 0], dots.score[near[:, 0]], 0.0)
-        # the nearest blob's quality weighs the camera's blob term (as in the continuous objective)
-        self.blob_w = w.blob_weight * np.clip(score, 0.0, 1.0) ** w.blob_score_power
+            nearest[c] = np.where(close[:, 0], near[:, 0], -1)
+        # the nearest blob's quality and coverage weigh the camera's blob term (as in the continuous objective)
+        self.blob_w = (w.blob_weight * np.clip(score, 0.0, 1.0) ** w.blob_score_power
+                       * blob_coverage(problem, projector, start, setup.trusted_normals, nearest, w))
         self.rays = _blob_rays(problem, projector, self.blob_px)  # (C, D, k, 2, 3) origin, direction
 
     def unary(self, x: FloatArray) -> FloatArray:

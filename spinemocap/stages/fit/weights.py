@@ -82,6 +82,10 @@ class Mrf2Weights:
         ``kinesio-5cm``); 0 = the flat tape (target 0).
     measured_prior_scale : scale of the shape terms θ5–θ8 on edges between two measured dots.
         Default 1.
+    coverage_weighting : a blob much smaller than its hole's predicted image (a hole partly hidden
+        by the back's relief, cut by an occluder or the tape's edge) weighs less, by the bias its
+        centroid can have (:mod:`spinemocap.stages.fit.coverage`), in the blob term and in the
+        measured dots' triangulation, where the dot's normal is trusted. Default True.
     """
 
     image_weight: float = 2.0
@@ -99,6 +103,7 @@ class Mrf2Weights:
     measured_floor_px: float = 0.25
     relief_window_mm: float = 100.0
     measured_prior_scale: float = 1.0
+    coverage_weighting: bool = True
 
     def __post_init__(self) -> None:
         for name in ("image_weight", "blob_weight", "theta5", "theta6", "theta7", "theta8"):

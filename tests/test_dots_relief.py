@@ -1,0 +1,46 @@
+"""The dot detector on a back with relief: holes on the far wall of a spinal furrow, seen obliquely
+beside face-on ones (small render, ground-truth tape masks; docs/detection.md#dot-detection)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+from spinemocap_detectors.dots import CentroidDotDetector
+
+from spinemocap.evaluation.detections import match_dots
+from spinemocap.io.ground_truth import load_ground_truth
+from spinemocap.io.session import open_session
+from spinemocap.synth import CaptureInfo
+
+pytestmark = pytest.mark.render
+
+
+@pytest.fixture(scope="module")
+def furrow(render_capture: Callable[..., CaptureInfo]) -> Path:
+    return render_capture(preset="small", n_frames=2, furrow_mm=9.0, seed=0).session_dir
+
+
+def test_foreshortened_holes_beside_face_on_ones_are_kept(furrow: Path) -> None:
+    # measured (2 frames × 4 cameras that see the tape): the oblique cameras find 0.82–0.91 of
+    # their visible holes, 0.45–0.60 when the size test compared areas only (a hole seen at 75°
+    # has a quarter of its face-on neighbours' area); mean 0.93 (0.77 before); median error 0.07 px
+    truth = load_ground_truth(furrow)
+    detector = CentroidDotDetector()
+    recall, errors = [], []
+    with open_session(furrow) as session:
+        for f in range(session.n_frames):
+            for c, image in enumerate(session.read_frame(f)):
+                visible = np.flatnonzero(truth.visible[f, :, c])
+                if len(visible) < 10:
+                    continue
+                dots = detector.detect(image, truth.tape_mask(c, f))
+                rows, _, dist = match_dots(dots.centres_px, truth.projected_px[f, visible, c], radius_px=2.0)
+                recall.append(len(rows) / len(visible))
+                errors.append(dist)
+    assert len(recall) >= 6
+    assert min(recall) >= 0.75, recall
+    assert float(np.mean(recall)) >= 0.9, recall
+    assert float(np.median(np.concatenate(errors))) <= 0.15
