@@ -282,7 +282,7 @@ class CentroidDotDetector:
         oblique = np.flatnonzero(whole & (by_axis > size_score)) if self.foreshortened else np.zeros(0, int)
         if len(oblique):  # only a whole ellipse may plead foreshortening: not a fragment cut along a chord
             shape = _fit_partial(edge_xy, edge_label, oblique + 1, centres)
-            ellipse_q = np.array([shape[b + 1][2] if b + 1 in shape else 0.0 for b in oblique])
+            ellipse_q = np.array([shape[b + 1][2] if b + 1 in shape else 0.0 for b in oblique.tolist()])
             size_score[oblique] = np.where(ellipse_q >= 0.5, by_axis[oblique], size_score[oblique])
         colour_score = colour_score * flat_score
         partial_q = size_score * colour_score * solidity_score  # solidity_score holds the fit quality here
