@@ -1,5 +1,5 @@
 """The dot detector on a back with relief: holes on the far wall of a spinal furrow, seen obliquely
-beside face-on ones (small render, ground-truth tape masks; docs/detection.md#dot-detection)."""
+beside less oblique ones (small render, ground-truth tape masks; docs/detection.md#the-centroid-dot-detector)."""
 
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ def furrow(render_capture: Callable[..., CaptureInfo]) -> Path:
     return render_capture(preset="small", n_frames=2, furrow_mm=9.0, seed=0).session_dir
 
 
-def test_foreshortened_holes_beside_face_on_ones_are_kept(furrow: Path) -> None:
+def test_foreshortened_holes_beside_less_oblique_ones_are_kept(furrow: Path) -> None:
     # measured (2 frames × 4 cameras that see the tape): the oblique cameras find 0.82–0.91 of
     # their visible holes, 0.45–0.60 when the size test compared areas only (a hole seen at 75°
     # has a quarter of its face-on neighbours' area); mean 0.93 (0.77 before); median error 0.07 px
@@ -44,3 +44,16 @@ def test_foreshortened_holes_beside_face_on_ones_are_kept(furrow: Path) -> None:
     assert min(recall) >= 0.75, recall
     assert float(np.mean(recall)) >= 0.9, recall
     assert float(np.median(np.concatenate(errors))) <= 0.15
+
+
+def test_only_a_blob_squeezed_like_a_neighbour_pleads_foreshortening() -> None:
+    from spinemocap_detectors.dots import _squeezed_alike
+
+    # second moments of ellipses: long axis along x (cxx > cyy), or along y, or round
+    centres = np.array([[0.0, 0.0], [10.0, 0.0], [20.0, 0.0], [0.0, 10.0], [10.0, 10.0]])
+    along_x, along_y, round_ = (4.0, 1.5, 0.0), (1.5, 4.0, 0.0), (4.0, 4.0, 0.0)
+    cxx, cyy, cxy = (np.array(v) for v in zip(along_x, along_x, round_, round_, along_y, strict=True))
+    reference = np.ones(5, dtype=bool)
+    ok = _squeezed_alike(centres, cxx, cyy, cxy, np.array([0, 4]), reference)
+    # blob 0 has a neighbour (1) squeezed along x like itself; blob 4, squeezed along y, has none
+    assert ok.tolist() == [True, False]

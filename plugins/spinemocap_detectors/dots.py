@@ -27,8 +27,9 @@ Inside the mask's bounding box (full resolution):
    mapped so 0.45…0.8 scores 0…1 (fragments and merged neighbours); the same for the area of the
    disc on the blob's long axis (``π (2a)²/4``, ``a`` the second moments' semi-major axis: the
    hole's diameter, whatever the foreshortening), and for a whole blob whose edge an ellipse fits
-   (RMS ≤ 0.25 px; a fragment cut along a chord does not) the better of the two counts — a hole
-   seen obliquely beside face-on ones (the far wall of a spinal furrow) is no fragment;
+   (RMS ≤ 0.25 px; a fragment cut along a chord does not) and one of whose nearest whole
+   neighbours is squeezed the same way (a back tilts smoothly) the better of the two counts — a
+   hole seen obliquely beside less oblique ones (the far wall of a spinal furrow) is no fragment;
    ``colour`` — how close the core colour lies to the line T–S (specular spots are white, not skin),
    times *flatness*: the spread (standard deviation) of ``α_b`` over the blob's pixels 1 px inside
    its edge is ≤ ``L = max(0.12, 2.5 × the image's median spread)`` for 1, falling to 0 at
@@ -264,7 +265,7 @@ class CentroidDotDetector:
         fitted = _fit_partial(edge_xy, edge_label, np.flatnonzero(partial) + 1, centres)
         # the hole's size by its area or by the disc of its long axis, whichever fits its neighbours
         # better: a round hole seen obliquely is an ellipse whose long axis keeps the hole's
-        # diameter, so a foreshortened hole beside face-on ones (a back's relief) is no fragment
+        # diameter, so a foreshortened hole beside less oblique ones (a back's relief) is no fragment
         spread_xy = 0.5 * (cxx + cyy)[1:]
         major_var = spread_xy + np.sqrt(np.maximum((0.5 * (cxx - cyy)[1:]) ** 2 + cxy[1:] ** 2, 0.0))
         disc_px = 4.0 * np.pi * major_var  # π (2a)² / 4 with a = 2 √λ_max the semi-major axis
@@ -283,7 +284,9 @@ class CentroidDotDetector:
         if len(oblique):  # only a whole ellipse may plead foreshortening: not a fragment cut along a chord
             shape = _fit_partial(edge_xy, edge_label, oblique + 1, centres)
             ellipse_q = np.array([shape[b + 1][2] if b + 1 in shape else 0.0 for b in oblique.tolist()])
-            size_score[oblique] = np.where(ellipse_q >= 0.5, by_axis[oblique], size_score[oblique])
+            aligned = _squeezed_alike(centres, cxx[1:], cyy[1:], cxy[1:], oblique, references)
+            plead = (ellipse_q >= 0.5) & (aligned | faint)  # a faint hole's moments are too noisy to say
+            size_score[oblique] = np.where(plead, by_axis[oblique], size_score[oblique])
         colour_score = colour_score * flat_score
         partial_q = size_score * colour_score * solidity_score  # solidity_score holds the fit quality here
         partial_ok = fit_ok & (size_score >= 0.25) & (solidity_score >= 0.25)
@@ -661,6 +664,30 @@ def _line_distance(colour: FloatArray, t: FloatArray, s: FloatArray) -> FloatArr
     along = np.sum(rel * axis, axis=1) / norm
     perp = np.sqrt(np.maximum(np.sum(rel**2, axis=1) - along**2, 0.0))
     return perp / norm
+
+
+def _squeezed_alike(centres: FloatArray, cxx: FloatArray, cyy: FloatArray, cxy: FloatArray,
+                    blobs: NDArray[np.int64], reference: NDArray[np.bool_], k: int = 4,
+                    max_turn_deg: float = 20.0, min_squeeze: float = 0.15) -> NDArray[np.bool_]:
+    """Per blob of ``blobs``: one of its ``k`` nearest ``reference`` blobs is squeezed (axis ratio
+    ≤ 1 − ``min_squeeze``) along the same image direction (long axes within ``max_turn_deg``).
+
+    A back tilts smoothly, so a hole seen obliquely has neighbours foreshortened the same way; the
+    remnant of a hole that a ball cuts, or a stray blob, has its long axis anywhere."""
+    angle = 0.5 * np.arctan2(2.0 * cxy, cxx - cyy)  # long axis direction
+    half = 0.5 * (cxx + cyy)
+    rad = np.sqrt(np.maximum((0.5 * (cxx - cyy)) ** 2 + cxy**2, 0.0))
+    ratio = np.sqrt(np.maximum(half - rad, 0.0) / np.maximum(half + rad, 1e-12))
+    ref_idx = np.flatnonzero(reference)
+    out = np.zeros(len(blobs), dtype=bool)
+    if len(ref_idx) < 2:
+        return out
+    for i, b in enumerate(blobs.tolist()):
+        others = ref_idx[ref_idx != b]
+        near = others[np.argsort(np.sum((centres[others] - centres[b]) ** 2, axis=1))[:k]]
+        turn = np.abs((angle[near] - angle[b] + 0.5 * np.pi) % np.pi - 0.5 * np.pi)
+        out[i] = bool(np.any((ratio[near] <= 1.0 - min_squeeze) & (turn <= np.deg2rad(max_turn_deg))))
+    return out
 
 
 def _size_score(centres: FloatArray, area: FloatArray, reference: NDArray[np.bool_], k: int = 4,
