@@ -11,7 +11,8 @@ the hole would bias the image terms) and ``I_c`` the image cost of :mod:`spinemo
                + θ6 (⟨p_st, n_st⟩ − h_st)² + θ7 ⟨p_st, α_st⟩² + θ8 (‖p_st‖ − d_st)² ]
 
 * ``b_cs`` is the 2D blob of camera ``c`` nearest to ``Φ_c(x_s)``, its term weighted by the blob's
-  quality score to the power ``blob_score_power``; ``ρ`` is the Huber function
+  quality score to the power ``blob_score_power`` and by its coverage weight (a blob that shows
+  only part of its hole: :mod:`spinemocap.stages.fit.coverage`); ``ρ`` is the Huber function
   (px) truncated at the gate, so a dot with no blob near it costs a constant: the blob term is
   what makes a measured dot sit on its triangulation and a dot seen once sit on its ray;
 * ``m_st`` the edge midpoint (on dark tape: the θ5 term), ``U_cst = V_cs K_cs V_ct K_ct``; its pixel is
