@@ -47,13 +47,14 @@ def test_foreshortened_holes_beside_less_oblique_ones_are_kept(furrow: Path) -> 
 
 
 def test_only_a_blob_squeezed_like_a_neighbour_pleads_foreshortening() -> None:
-    from spinemocap_detectors.dots import _squeezed_alike
+    from spinemocap_detectors.dots import _moment_axes, _squeezed_alike
 
     # second moments of ellipses: long axis along x (cxx > cyy), or along y, or round
     centres = np.array([[0.0, 0.0], [10.0, 0.0], [20.0, 0.0], [0.0, 10.0], [10.0, 10.0]])
     along_x, along_y, round_ = (4.0, 1.5, 0.0), (1.5, 4.0, 0.0), (4.0, 4.0, 0.0)
     cxx, cyy, cxy = (np.array(v) for v in zip(along_x, along_x, round_, round_, along_y, strict=True))
+    major, minor, angle = _moment_axes(cxx, cyy, cxy)
     reference = np.ones(5, dtype=bool)
-    ok = _squeezed_alike(centres, cxx, cyy, cxy, np.array([0, 4]), reference)
+    ok = _squeezed_alike(centres, np.sqrt(minor / major), angle, np.array([0, 4]), reference)
     # blob 0 has a neighbour (1) squeezed along x like itself; blob 4, squeezed along y, has none
     assert ok.tolist() == [True, False]

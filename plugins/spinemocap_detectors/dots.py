@@ -266,8 +266,7 @@ class CentroidDotDetector:
         # the hole's size by its area or by the disc of its long axis, whichever fits its neighbours
         # better: a round hole seen obliquely is an ellipse whose long axis keeps the hole's
         # diameter, so a foreshortened hole beside less oblique ones (a back's relief) is no fragment
-        spread_xy = 0.5 * (cxx + cyy)[1:]
-        major_var = spread_xy + np.sqrt(np.maximum((0.5 * (cxx - cyy)[1:]) ** 2 + cxy[1:] ** 2, 0.0))
+        major_var, minor_var, long_axis = _moment_axes(cxx[1:], cyy[1:], cxy[1:])
         disc_px = 4.0 * np.pi * major_var  # π (2a)² / 4 with a = 2 √λ_max the semi-major axis
         fit_ok = np.zeros(len(centres), dtype=bool)
         for b, (centre, ellipse_area, fit_score, major_px) in fitted.items():
@@ -284,7 +283,8 @@ class CentroidDotDetector:
         if len(oblique):  # only a whole ellipse may plead foreshortening: not a fragment cut along a chord
             shape = _fit_partial(edge_xy, edge_label, oblique + 1, centres)
             ellipse_q = np.array([shape[b + 1][2] if b + 1 in shape else 0.0 for b in oblique.tolist()])
-            aligned = _squeezed_alike(centres, cxx[1:], cyy[1:], cxy[1:], oblique, references)
+            ratio = np.sqrt(minor_var / np.maximum(major_var, 1e-12))
+            aligned = _squeezed_alike(centres, ratio, long_axis, oblique, references)
             plead = (ellipse_q >= 0.5) & (aligned | faint)  # a faint hole's moments are too noisy to say
             size_score[oblique] = np.where(plead, by_axis[oblique], size_score[oblique])
         colour_score = colour_score * flat_score
@@ -666,18 +666,23 @@ def _line_distance(colour: FloatArray, t: FloatArray, s: FloatArray) -> FloatArr
     return perp / norm
 
 
-def _squeezed_alike(centres: FloatArray, cxx: FloatArray, cyy: FloatArray, cxy: FloatArray,
-                    blobs: NDArray[np.int64], reference: NDArray[np.bool_], k: int = 4,
-                    max_turn_deg: float = 20.0, min_squeeze: float = 0.15) -> NDArray[np.bool_]:
-    """Per blob of ``blobs``: one of its ``k`` nearest ``reference`` blobs is squeezed (axis ratio
-    ≤ 1 − ``min_squeeze``) along the same image direction (long axes within ``max_turn_deg``).
+def _moment_axes(cxx: FloatArray, cyy: FloatArray, cxy: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Second moments → the variance along the long axis, along the short one, and the long axis's
+    direction (radians), each ``(B,)``."""
+    half = 0.5 * (cxx + cyy)
+    rad = np.sqrt(np.maximum((0.5 * (cxx - cyy)) ** 2 + cxy**2, 0.0))
+    return half + rad, np.maximum(half - rad, 0.0), 0.5 * np.arctan2(2.0 * cxy, cxx - cyy)
+
+
+def _squeezed_alike(centres: FloatArray, ratio: FloatArray, angle: FloatArray, blobs: NDArray[np.int64],
+                    reference: NDArray[np.bool_], k: int = 4, max_turn_deg: float = 20.0,
+                    min_squeeze: float = 0.15) -> NDArray[np.bool_]:
+    """Per blob of ``blobs``: one of its ``k`` nearest ``reference`` blobs is squeezed (axis
+    ``ratio`` ≤ 1 − ``min_squeeze``) along the same image direction (long axes, ``angle``, within
+    ``max_turn_deg``).
 
     A back tilts smoothly, so a hole seen obliquely has neighbours foreshortened the same way; the
     remnant of a hole that a ball cuts, or a stray blob, has its long axis anywhere."""
-    angle = 0.5 * np.arctan2(2.0 * cxy, cxx - cyy)  # long axis direction
-    half = 0.5 * (cxx + cyy)
-    rad = np.sqrt(np.maximum((0.5 * (cxx - cyy)) ** 2 + cxy**2, 0.0))
-    ratio = np.sqrt(np.maximum(half - rad, 0.0) / np.maximum(half + rad, 1e-12))
     ref_idx = np.flatnonzero(reference)
     out = np.zeros(len(blobs), dtype=bool)
     if len(ref_idx) < 2:

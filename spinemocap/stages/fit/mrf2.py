@@ -234,9 +234,9 @@ def _setup(problem: FitProblem, projector: Projector, positions: FloatArray, str
     image_w = w.image_weight * seen.astype(float)
     np.add.at(image_w.T, e[:, 0], (w.theta5 * vis_edge * prior_e).T)
     np.add.at(image_w.T, e[:, 1], (w.theta5 * vis_edge * prior_e).T)
-    surface = np.full_like(normal, np.nan) if measured is None else trusted_normals(measured, e, normal)
+    trusted = np.full_like(normal, np.nan) if measured is None else trusted_normals(measured, e, normal)
     return _Setup(geo, visible, vis_edge, prior_e, image_w, normal_e, step, alpha, local, offset, gate, normal,
-                  positions, surface)
+                  positions, trusted)
 
 
 def _huber(d: FloatArray, delta: float) -> FloatArray:
@@ -450,7 +450,7 @@ class _Mrf2Model:
             nearest[c] = np.where(close[:, 0], near[:, 0], -1)
         # the nearest blob's quality and coverage weigh the camera's blob term (as in the continuous objective)
         self.blob_w = (w.blob_weight * np.clip(score, 0.0, 1.0) ** w.blob_score_power
-                       * blob_coverage(problem, projector, start, setup.trusted_normals, nearest, w))
+                       * blob_coverage(problem, projector, setup.positions, setup.trusted_normals, nearest, w))
         self.rays = _blob_rays(problem, projector, self.blob_px)  # (C, D, k, 2, 3) origin, direction
 
     def unary(self, x: FloatArray) -> FloatArray:
