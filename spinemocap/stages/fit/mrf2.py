@@ -196,7 +196,10 @@ def measure(problem: FitProblem, projector: Projector, positions: FloatArray, w:
     edges = edge_geometry(problem.layout, solid_only=True).edges
     at = measured.start(positions)
     normals = trusted_normals(measured, edges, frames[2])
-    return measure_dots(problem, projector, blobs, w, blob_coverage(problem, projector, at, normals, blobs, w))
+    weights = blob_coverage(problem, projector, at, normals, blobs, w)
+    if np.all(weights[blobs >= 0] == 1.0):  # every blob shows its whole hole: the same triangulation
+        return measured
+    return measure_dots(problem, projector, blobs, w, weights)
 
 
 def blob_coverage(problem: FitProblem, projector: Projector, positions: FloatArray, normals: FloatArray,
@@ -234,7 +237,8 @@ def _setup(problem: FitProblem, projector: Projector, positions: FloatArray, str
     image_w = w.image_weight * seen.astype(float)
     np.add.at(image_w.T, e[:, 0], (w.theta5 * vis_edge * prior_e).T)
     np.add.at(image_w.T, e[:, 1], (w.theta5 * vis_edge * prior_e).T)
-    trusted = np.full_like(normal, np.nan) if measured is None else trusted_normals(measured, e, normal)
+    trusted = (trusted_normals(measured, e, normal) if measured is not None and w.coverage_weighting
+               else np.full_like(normal, np.nan))
     return _Setup(geo, visible, vis_edge, prior_e, image_w, normal_e, step, alpha, local, offset, gate, normal,
                   positions, trusted)
 
