@@ -24,6 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from spinemocap.geometry.projector import Projector
+from spinemocap.geometry.triangulate import triangulate_dlt
 from spinemocap.stages.fit.problem import EdgeGeometry, FitProblem
 from spinemocap.stages.fit.weights import Mrf2Weights
 
@@ -86,8 +87,12 @@ def measure_dots(problem: FitProblem, projector: Projector, blobs: IntArray, w: 
     many = n_blobs >= max(2, w.measured_views)
     if not many.any() or w.measured_residual_ratio <= 0:
         return MeasuredDots.none(n_d)
+    normalised = np.full((n_c, int(many.sum()), 2), np.nan)
+    for c, centres in enumerate(problem.blobs_normalised()):
+        have = blobs[c, many] >= 0
+        normalised[c, have] = centres[blobs[c, many][have]]
     x = np.full((n_d, 3), np.nan)
-    x[many] = problem.rig.triangulate(target[:, many]) * 1000.0
+    x[many] = triangulate_dlt(problem.rig.projections_normalised, normalised) * 1000.0
     ok = many & np.all(np.isfinite(x), axis=1)
     quality = np.clip(score, 0.0, 1.0) ** w.blob_score_power * (1.0 if view_weight is None else view_weight)
     weight = np.where(blobs >= 0, np.maximum(np.sqrt(quality), 1e-2), 0.0)[:, ok]

@@ -78,6 +78,7 @@ class FitProblem:
     masks: tuple[NDArray[np.bool_] | None, ...] | None = None
     up_axis: str = "z"
     up: FloatArray = field(init=False, repr=False)
+    _normalised: tuple[FloatArray, ...] | None = field(init=False, repr=False, default=None)
 
     def __post_init__(self) -> None:
         n_cams = len(self.rig)
@@ -102,6 +103,14 @@ class FitProblem:
     @property
     def n_cams(self) -> int:
         return len(self.rig)
+
+    def blobs_normalised(self) -> tuple[FloatArray, ...]:
+        """Per camera the blob centres undistorted to normalised coordinates ``(N_c, 2)``, computed once."""
+        if self._normalised is None:
+            object.__setattr__(self, "_normalised", tuple(
+                cam.undistort_points(dots.centres_px) for cam, dots in zip(self.rig, self.detections.dots, strict=True)))
+        assert self._normalised is not None
+        return self._normalised
 
     def feasible(self) -> FeasiblePoints:
         """The feasible set ``F``: candidate points used by at least one selected edge."""
