@@ -146,6 +146,7 @@ class FramePipeline:
         timings: dict[str, float] = {}
         t0 = time.perf_counter()
         diagnostics: dict[str, Any] = {}
+        images = [_read_only(image) for image in images]
         if memory is not None and memory.regions is not None:
             detections, in_region = detect_frame_in_regions(images, self.tape_detector, self.dot_detector,
                                                             memory.regions)
@@ -400,3 +401,11 @@ def track_chunk(session_path: str, config: TrackConfig, frames: Sequence[int], p
             commit(pending[0], pending[2])
         return ChunkResult(np.asarray(list(frames), dtype=np.int64), positions, status, n_cams, residual_px,
                            residual_mm, tuple(records))
+
+
+def _read_only(image: Image) -> Image:
+    """A read-only view of ``image``: no stage changes a frame, and what one detector measured of it
+    (its noise level) another may reuse."""
+    view = np.asarray(image).view()
+    view.flags.writeable = False
+    return view

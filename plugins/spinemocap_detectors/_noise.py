@@ -17,6 +17,7 @@ minority) do not bias it.
 from __future__ import annotations
 
 import math
+import weakref
 
 import cv2
 import numpy as np
@@ -31,9 +32,25 @@ MAX_BLUR_PX = 2.0
 """The blur never exceeds this: beyond it the holes themselves would be washed out."""
 
 
+_last: tuple[weakref.ref[np.ndarray], int, float] | None = None
+"""The last image measured (a weak reference), its band count and its noise: the tape and the dot
+detector both ask for the same frame's level, and the answer is the same."""
+
+
 def noise_sigma(image: NDArray[np.uint8], *, bands: int = 32) -> float:
-    """Standard deviation of the pixel noise of ``image (H, W[, 3])`` uint8, 8-bit units (all channels)."""
-    array = np.asarray(image)
+    """Standard deviation of the pixel noise of ``image (H, W[, 3])`` uint8, 8-bit units (all channels).
+
+    Asked again for the same (unchanged, read-only) array, the last answer is returned."""
+    global _last
+    if _last is not None and _last[0]() is image and _last[1] == bands:
+        return _last[2]
+    sigma = _noise_sigma(np.asarray(image), bands)
+    if isinstance(image, np.ndarray) and not image.flags.writeable:
+        _last = (weakref.ref(image), bands, sigma)
+    return sigma
+
+
+def _noise_sigma(array: NDArray[np.uint8], bands: int) -> float:
     h, w = array.shape[:2]
     if h < 3 or w < 3:
         return 0.0
