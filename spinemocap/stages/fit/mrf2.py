@@ -374,8 +374,7 @@ def mrf2_continuous(problem: FitProblem, positions_mm: FloatArray, stretch: Floa
     x = np.asarray(positions_mm, dtype=float).copy()
     measured = measure(problem, projector, x, w)
     x = measured.start(x)
-    s = _setup(problem, projector, x, stretch, w, measured=measured)
-    image = build_image_cost(problem, projector, x, s.visible) if image is None else image
+    image = build_image_cost(problem, projector, x, _views(problem, projector, x, w)[1]) if image is None else image
     s = _setup(problem, projector, x, stretch, w, image, measured)
     previous: IntArray | None = None
     moved = np.inf
@@ -548,8 +547,8 @@ def mrf2_particle_bp(problem: FitProblem, positions_mm: FloatArray, stretch: Flo
     start = np.asarray(positions_mm, dtype=float)
     measured = measure(problem, projector, start, w)
     start = measured.start(start)
-    s = _setup(problem, projector, start, stretch, w, measured=measured)
-    image = build_image_cost(problem, projector, start, s.visible) if image is None else image
+    image = (build_image_cost(problem, projector, start, _views(problem, projector, start, w)[1])
+             if image is None else image)
     s = _setup(problem, projector, start, stretch, w, image, measured)
     cloud = problem.feasible().positions_mm if params.k_nearest else None
     model = _Mrf2Model(problem, projector, image, s, start, w, blob_rays=params.blob_rays,
