@@ -260,3 +260,24 @@ def test_rig_names_and_lookup() -> None:
         rig.camera("z")
     with pytest.raises(ValueError, match="duplicate camera names: a"):
         Rig((a, a))
+
+
+def test_rig_undistort_points_matches_each_camera_mixed_models() -> None:
+    """The rig undistorts every camera at once; each camera's model (pinhole, fisheye) is its own."""
+    import dataclasses
+
+    pinhole = _fixed_camera("a", [0.0, -3.0, 0.5], np.array([-0.2, 0.05, 0.001, -0.002, 0.01]))
+    other = _fixed_camera("b", [2.0, -2.0, 0.3], np.array([0.1, -0.02, 0.0, 0.0, 0.0]))
+    fisheye = dataclasses.replace(_fixed_camera("c", [-2.0, -2.0, 0.3]), distortion=np.array([0.05, -0.01, 0.002, 0.0, 0.0]),
+                                  fisheye=True)
+    rng = np.random.default_rng(3)
+    pixels = rng.uniform([0, 0], [1920, 1080], (3, 25, 2))
+    pixels[1, 4] = np.nan
+    for cams in ((pinhole, other), (pinhole, other, fisheye), (fisheye, fisheye)):
+        rig = Rig(tuple(dataclasses.replace(c, name=f"{c.name}{i}") for i, c in enumerate(cams)))
+        together = rig.undistort_points(pixels[: len(cams)])
+        each = np.stack([cam.undistort_points(p) for cam, p in zip(rig, pixels, strict=False)])
+        np.testing.assert_allclose(together, each, atol=1e-12, equal_nan=True)
+        assert np.isnan(together[1, 4]).all()
+    with pytest.raises(ValueError, match="pixels must be"):
+        Rig((pinhole, other)).undistort_points(pixels)

@@ -16,7 +16,12 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
 from spinemocap._arrays import set_frozen
-from spinemocap.geometry.distortion import distort_model, undistort_model
+from spinemocap.geometry.distortion import (
+    distort_model,
+    fisheye_undistort,
+    undistort,
+    undistort_model,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -189,9 +194,26 @@ class Rig:
         return np.stack([cam.project(points_m) for cam in self.cameras])
 
     def undistort_points(self, pixels: ArrayLike) -> FloatArray:
-        """Pixels ``(C, N, 2)`` (NaN allowed) → undistorted normalised ``(C, N, 2)``."""
+        """Pixels ``(C, N, 2)`` (NaN allowed) → undistorted normalised ``(C, N, 2)``.
+
+        Every camera at once: the intrinsics and distortion coefficients broadcast per camera (one
+        Gauss–Newton inversion for the whole rig, not one per camera)."""
         px = np.asarray(pixels, dtype=float)
-        return np.stack([cam.undistort_points(p) for cam, p in zip(self.cameras, px, strict=True)])
+        if px.ndim != 3 or px.shape[0] != len(self.cameras) or px.shape[2] != 2:
+            raise ValueError(f"pixels must be ({len(self.cameras)}, N, 2), got {px.shape}")
+        k = np.stack([cam.matrix for cam in self.cameras])[:, None]  # (C, 1, 3, 3)
+        y = (px[..., 1] - k[..., 1, 2]) / k[..., 1, 1]
+        x = (px[..., 0] - k[..., 0, 2] - k[..., 0, 1] * y) / k[..., 0, 0]
+        xy = np.stack([x, y], axis=-1)
+        distortion = np.stack([cam.distortion for cam in self.cameras]).T[:, :, None]  # (5, C, 1)
+        fisheye = np.array([cam.fisheye for cam in self.cameras], dtype=bool)
+        with np.errstate(invalid="ignore"):
+            if not fisheye.any():
+                return undistort(xy, distortion)
+            if fisheye.all():
+                return fisheye_undistort(xy, distortion)
+            pinhole = np.where(fisheye[None, :, None], 0.0, distortion)
+            return np.where(fisheye[:, None, None], fisheye_undistort(xy, distortion), undistort(xy, pinhole))
 
     @property
     def projections_normalised(self) -> FloatArray:

@@ -28,7 +28,7 @@ from scipy.spatial import cKDTree
 
 from spinemocap.errors import InputError
 from spinemocap.geometry import Rig
-from spinemocap.geometry.distortion import distort, fisheye_distort, fisheye_undistort, undistort
+from spinemocap.geometry.distortion import distort, fisheye_distort
 from spinemocap.types import CandidatePoints, FrameDetections
 
 FloatArray = NDArray[np.float64]
@@ -325,21 +325,10 @@ def _prepare(rig: Rig, detections: FrameDetections, max_blobs: int) -> _Frame:
     table = np.full((2, n_cams, n_max + 1, 2), np.nan)
     for c, px in enumerate(pixels):
         table[0, c, : len(px)] = px
-    # Undistort every camera's blobs at once: (C, N_max + 1, 2), coefficients broadcast per camera.
+    table[1] = rig.undistort_points(table[0])  # every camera's blobs at once
     matrix = np.stack([cam.matrix for cam in rig])  # (C, 3, 3)
-    k = matrix[:, None]
-    y = (table[0, ..., 1] - k[..., 1, 2]) / k[..., 1, 1]
-    x = (table[0, ..., 0] - k[..., 0, 2] - k[..., 0, 1] * y) / k[..., 0, 0]
     distortion = np.stack([cam.distortion for cam in rig])  # (C, 5)
     fisheye = np.array([cam.fisheye for cam in rig], dtype=bool)  # (C,)
-    with np.errstate(invalid="ignore"):
-        if fisheye.any():  # each camera by its own model
-            pinhole = np.where(fisheye[:, None], 0.0, distortion)
-            table[1] = np.where(fisheye[:, None, None],
-                                fisheye_undistort(np.stack([x, y], axis=-1), distortion.T[:, :, None]),
-                                undistort(np.stack([x, y], axis=-1), pinhole.T[:, :, None]))
-        else:
-            table[1] = undistort(np.stack([x, y], axis=-1), distortion.T[:, :, None])
     normalised = [table[1, c, : len(px)] for c, px in enumerate(pixels)]
     usable = [np.flatnonzero(np.all(np.isfinite(xy), axis=1)) for xy in normalised]
     return _Frame(

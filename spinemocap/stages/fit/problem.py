@@ -107,8 +107,12 @@ class FitProblem:
     def blobs_normalised(self) -> tuple[FloatArray, ...]:
         """Per camera the blob centres undistorted to normalised coordinates ``(N_c, 2)``, computed once."""
         if self._normalised is None:
-            object.__setattr__(self, "_normalised", tuple(
-                cam.undistort_points(dots.centres_px) for cam, dots in zip(self.rig, self.detections.dots, strict=True)))
+            counts = [len(dots) for dots in self.detections.dots]
+            table = np.full((self.n_cams, max(counts, default=0), 2), np.nan)
+            for c, dots in enumerate(self.detections.dots):
+                table[c, : counts[c]] = dots.centres_px
+            undistorted = self.rig.undistort_points(table)
+            object.__setattr__(self, "_normalised", tuple(undistorted[c, :n] for c, n in enumerate(counts)))
         assert self._normalised is not None
         return self._normalised
 
