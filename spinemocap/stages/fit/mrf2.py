@@ -79,9 +79,9 @@ class Mrf2Params:
     """MRF2 parameters.
 
     weights : :class:`Mrf2Weights`
-    rounds : association/frame rounds (continuous; stops early when the association is stable;
-        rounds after the first run half the LM iterations and re-measure the dots from the
-        refined positions). Default 2: where MRF1 leaves dots outside their blobs' gate — the ends
+    rounds : association/frame rounds (continuous; stops when the refined positions associate
+        the same blobs as the round did; rounds after the first re-measure the dots from the
+        refined positions and run half the LM iterations). Default 2: where MRF1 leaves dots outside their blobs' gate — the ends
         of a strongly bent tape — the second round associates them (with the measurement's wider
         gate, :func:`measure`: 70° forward bend 2.13 → 0.60 mm mean, max 8.8 → 1.0 mm; golf swing
         1.30 → 0.51 mm; conditions benchmark, 5 frames).
@@ -376,25 +376,26 @@ def mrf2_continuous(problem: FitProblem, positions_mm: FloatArray, stretch: Floa
     x = measured.start(x)
     image = build_image_cost(problem, projector, x, _views(problem, projector, x, w)[1]) if image is None else image
     s = _setup(problem, projector, x, stretch, w, image, measured)
-    previous: IntArray | None = None
-    moved = np.inf
     energy = float("nan")
     normals = s.normals
+    blobs = associate_blobs(problem, projector.project(x), s.visible, s.gate_px)
     for round_no in range(params.rounds):
-        blobs = associate_blobs(problem, projector.project(x), s.visible, s.gate_px)
-        if previous is not None and np.array_equal(blobs, previous) and moved < 0.05:
-            break
         objective = _Mrf2Objective(problem, projector, image, s, blobs, w)
         iterations = params.lm_iterations if round_no == 0 else max(1, params.lm_iterations // 2)
         result = minimise(x.ravel(), objective, iterations=iterations)
-        new = result.x.reshape(-1, 3)
-        moved = float(np.max(np.linalg.norm(new - x, axis=1)))
-        x, energy, normals = new, result.energy, s.normals
-        if round_no + 1 < params.rounds:  # re-measure from the refined positions: dots that MRF1
-            # left outside their blobs' gate (a strongly bent tape's ends) are associated now
-            measured = measure(problem, projector, x, w)
-            s = _setup(problem, projector, x, stretch, w, image, measured)
-            previous = blobs
+        x, energy, normals = result.x.reshape(-1, 3), result.energy, s.normals
+        if round_no + 1 == params.rounds:
+            break
+        # the association at the refined positions: the same blobs → the same problem, done
+        _, visible, gate = _views(problem, projector, x, w)
+        after = associate_blobs(problem, projector.project(x), visible, gate)
+        if np.array_equal(after, blobs):
+            break
+        # re-measure from the refined positions: dots that MRF1 left outside their blobs' gate (a
+        # strongly bent tape's ends) are associated now
+        measured = measure(problem, projector, x, w)
+        s = _setup(problem, projector, x, stretch, w, image, measured)
+        blobs = associate_blobs(problem, projector.project(x), s.visible, s.gate_px)
     # the energy of the final state under the last round's association and frames
     return Mrf2Result(x, normals, s.visible, {"mrf2": energy},
                       {"optimiser": "levenberg_marquardt", "rounds": params.rounds,
