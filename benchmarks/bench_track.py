@@ -23,7 +23,9 @@ into ``--work``. Per session and ``--jobs`` it prints
 library before issue 21 has no ``[speed]`` table: the script then runs without it). ``--memory``
 prints the peak RSS of a `spinemocap track` process on looped videos of the half session;
 ``--stage-cpu N`` the CPU time of each stage (main thread, frames decoded beforehand) with the
-shortcuts on and off — the comparison that the machine's load does not blur.
+shortcuts on and off — the comparison that the machine's load does not blur. ``--dask N …`` adds
+rows run by the Dask executor on a ``distributed.LocalCluster`` of N single-threaded worker
+processes (started and closed per row; the same chunks as ``--jobs``).
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -124,18 +127,34 @@ def cpu_s() -> float:
     return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
 
 
-def track_row(session: Path, n_frames: int, jobs: int, work: Path, *, off: bool) -> dict[str, Any]:
+def track_row(session: Path, n_frames: int, jobs: int, work: Path, *, off: bool, dask: bool = False) -> dict[str, Any]:
+    """One ``run_track``; ``dask``: on a fresh ``distributed.LocalCluster`` of ``jobs`` single-threaded
+    worker processes (its start-up and shut-down are in the CPU, not the wall time: the workers'
+    CPU is counted once they have exited)."""
     options: dict[str, Any] = {"jobs": jobs, "frames": {"start": 0, "stop": n_frames}}
     if off and "speed" in TrackConfig.model_fields:
         options["speed"] = OFF
+    c0 = cpu_s()
+    cluster = None
+    if dask:
+        from distributed import LocalCluster
+
+        cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True, dashboard_address=None)
+        options.update(executor="dask", scheduler=cluster.scheduler_address)
     config = resolve_config(options)
-    c0, t0, m0 = cpu_s(), time.perf_counter(), time.thread_time()
-    track = run_track(session, work / f"bench-{session.name}-{jobs}-{int(off)}.npz", config, restart=True)
-    wall, cpu, main_cpu = time.perf_counter() - t0, cpu_s() - c0, time.thread_time() - m0
+    t0, m0 = time.perf_counter(), time.thread_time()
+    try:
+        track = run_track(session, work / f"bench-{session.name}-{jobs}-{int(off)}-{int(dask)}.npz", config,
+                          restart=True)
+        wall, main_cpu = time.perf_counter() - t0, time.thread_time() - m0
+    finally:
+        if cluster is not None:
+            cluster.close()
+    cpu = cpu_s() - c0
     medians = {k: float(np.nanmedian([f.timings_s.get(k, np.nan) for f in track.meta.frames]))
                if any(k in f.timings_s for f in track.meta.frames) else 0.0 for k in STAGES}
     skipped = sum(1 for f in track.meta.frames if f.diagnostics.get("lp_status") == "skipped")
-    return {"jobs": jobs, "off": off, "wall": wall, "cpu": cpu, "main_cpu": main_cpu, "n": len(track.frames),
+    return {"jobs": jobs, "off": off, "dask": dask, "wall": wall, "cpu": cpu, "main_cpu": main_cpu, "n": len(track.frames),
             "medians": medians,
             "failed": len(track.failed_frames), "skipped": skipped}
 
@@ -167,10 +186,12 @@ def setup_s(session: Path, n_frames: int) -> tuple[float, float]:
     return time.perf_counter() - t0, time.thread_time() - c0
 
 
-def table(name: str, session: Path, n_frames: int, jobs: list[int], compare_off: bool, work: Path) -> list[str]:
+def table(name: str, session: Path, n_frames: int, jobs: list[int], compare_off: bool, work: Path,
+          dask: Sequence[int] = ()) -> list[str]:
     decode, decode_cpu = decode_s(session, n_frames)
     setup_wall, setup_cpu = setup_s(session, n_frames)
     rows = [track_row(session, n_frames, j, work, off=False) for j in jobs]
+    rows += [track_row(session, n_frames, n, work, off=False, dask=True) for n in dask]
     if compare_off:
         rows.append(track_row(session, n_frames, 1, work, off=True))
     n = rows[0]["n"]
@@ -184,10 +205,11 @@ def table(name: str, session: Path, n_frames: int, jobs: list[int], compare_off:
     for r in rows:
         m = r["medians"]
         three_d = m["candidates"] + m["edges"] + m["fit"]
-        label = f"--jobs {r['jobs']}" + (", [speed] off" if r["off"] else "")
+        label = (f"Dask LocalCluster, {r['jobs']} workers" if r["dask"] else f"--jobs {r['jobs']}") + (
+            ", [speed] off" if r["off"] else "")
         lines.append(f"| {label} | {r['wall']:.1f} | {r['n'] / r['wall']:.2f} | {r['wall'] / decode:.1f} | "
                      f"{r['cpu']:.1f} | {r['cpu'] / max(decode_cpu, 1e-9):.1f} | {r['cpu'] / r['wall']:.2f} | "
-                     + (f"{1e3 * r['main_cpu'] / r['n']:.0f} | " if r["jobs"] == 1 else "– | ")
+                     + (f"{1e3 * r['main_cpu'] / r['n']:.0f} | " if r["jobs"] == 1 and not r["dask"] else "– | ")
                      + " | ".join(f"{1e3 * m[s]:.1f}" for s in STAGES)
                      + f" | {1 / three_d:.0f} | {r['skipped']} | {r['failed']} |")
     return lines
@@ -293,6 +315,8 @@ def main() -> None:
     parser.add_argument("--formats", nargs="*", default=["video", "images"], choices=["video", "images"])
     parser.add_argument("--jobs", type=int, nargs="*", default=[1, 2])
     parser.add_argument("--compare-off", action="store_true", help="also --jobs 1 with every [speed] shortcut off")
+    parser.add_argument("--dask", type=int, nargs="*", default=[], metavar="N",
+                        help="also rows on a Dask LocalCluster of N single-threaded worker processes")
     parser.add_argument("--memory", type=int, nargs="*", default=[], help="session lengths for the RSS table")
     parser.add_argument("--stage-cpu", type=int, default=0, metavar="N",
                         help="also the CPU of each stage on N frame-sets of the half session, [speed] on and off")
@@ -314,7 +338,7 @@ def main() -> None:
                 w, h = s.rig[0].size_px
                 kind = "MPEG-4 video" if is_video(session) else "PNG images"
                 label = f"{w}×{h} × {len(s.rig)} cameras, {kind}"
-            for line in table(label, session, n_frames, args.jobs, args.compare_off, args.work):
+            for line in table(label, session, n_frames, args.jobs, args.compare_off, args.work, args.dask):
                 print(line, flush=True)
             print(flush=True)
     if args.stage_cpu:
