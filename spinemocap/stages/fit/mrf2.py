@@ -214,10 +214,12 @@ def blob_coverage(problem: FitProblem, projector: Projector, positions: FloatArr
 
 
 def _setup(problem: FitProblem, projector: Projector, positions: FloatArray, stretch: FloatArray,
-           w: Mrf2Weights, image: ImageCost | None = None, measured: MeasuredDots | None = None) -> _Setup:
+           w: Mrf2Weights, image: ImageCost | None = None, measured: MeasuredDots | None = None,
+           views: tuple[tuple[FloatArray, FloatArray, FloatArray], BoolArray, FloatArray] | None = None) -> _Setup:
+    """Everything a round needs at ``positions``; ``views``: their :func:`_views`, when already computed."""
     layout = problem.layout
     geo = edge_geometry(layout, solid_only=True)
-    (tangent, cross, normal), visible, gate = _views(problem, projector, positions, w)
+    (tangent, cross, normal), visible, gate = _views(problem, projector, positions, w) if views is None else views
     e = geo.edges
     seen = visible if image is None else visible & clean_views(image, projector, positions,
                                                                layout.dot_diameter_mm)
@@ -374,8 +376,9 @@ def mrf2_continuous(problem: FitProblem, positions_mm: FloatArray, stretch: Floa
     x = np.asarray(positions_mm, dtype=float).copy()
     measured = measure(problem, projector, x, w)
     x = measured.start(x)
-    image = build_image_cost(problem, projector, x, _views(problem, projector, x, w)[1]) if image is None else image
-    s = _setup(problem, projector, x, stretch, w, image, measured)
+    views = _views(problem, projector, x, w)
+    image = build_image_cost(problem, projector, x, views[1]) if image is None else image
+    s = _setup(problem, projector, x, stretch, w, image, measured, views)
     energy = float("nan")
     normals = s.normals
     blobs = associate_blobs(problem, projector.project(x), s.visible, s.gate_px)
@@ -387,15 +390,15 @@ def mrf2_continuous(problem: FitProblem, positions_mm: FloatArray, stretch: Floa
         if round_no + 1 == params.rounds:
             break
         # the association at the refined positions: the same blobs → the same problem, done
-        _, visible, gate = _views(problem, projector, x, w)
-        after = associate_blobs(problem, projector.project(x), visible, gate)
+        views = _views(problem, projector, x, w)
+        after = associate_blobs(problem, projector.project(x), views[1], views[2])
         if np.array_equal(after, blobs):
             break
         # re-measure from the refined positions: dots that MRF1 left outside their blobs' gate (a
         # strongly bent tape's ends) are associated now
         measured = measure(problem, projector, x, w)
-        s = _setup(problem, projector, x, stretch, w, image, measured)
-        blobs = associate_blobs(problem, projector.project(x), s.visible, s.gate_px)
+        s = _setup(problem, projector, x, stretch, w, image, measured, views)
+        blobs = after  # the association of s's visibility and gate (those of views)
     # the energy of the final state under the last round's association and frames
     return Mrf2Result(x, normals, s.visible, {"mrf2": energy},
                       {"optimiser": "levenberg_marquardt", "rounds": params.rounds,
@@ -548,9 +551,9 @@ def mrf2_particle_bp(problem: FitProblem, positions_mm: FloatArray, stretch: Flo
     start = np.asarray(positions_mm, dtype=float)
     measured = measure(problem, projector, start, w)
     start = measured.start(start)
-    image = (build_image_cost(problem, projector, start, _views(problem, projector, start, w)[1])
-             if image is None else image)
-    s = _setup(problem, projector, start, stretch, w, image, measured)
+    views = _views(problem, projector, start, w)
+    image = build_image_cost(problem, projector, start, views[1]) if image is None else image
+    s = _setup(problem, projector, start, stretch, w, image, measured, views)
     cloud = problem.feasible().positions_mm if params.k_nearest else None
     model = _Mrf2Model(problem, projector, image, s, start, w, blob_rays=params.blob_rays,
                        mobility=params.mobility, cloud_mm=cloud, k_nearest=params.k_nearest)
