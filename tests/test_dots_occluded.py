@@ -89,3 +89,18 @@ def test_arc_fits_are_what_finds_them(occluded: Path) -> None:
     with_arcs = _score(occluded, CentroidDotDetector())
     without = _score(occluded, CentroidDotDetector(arcs=False))
     assert without["partial_recall"] <= with_arcs["partial_recall"] - 0.15, (with_arcs, without)
+
+
+def test_group_medians_equal_numpy_median_per_group() -> None:
+    """The arc fits' per-candidate median edge slope, vectorised, is np.median of each group, exactly."""
+    from spinemocap_detectors._dot_arcs import group_medians
+
+    rng = np.random.default_rng(0)
+    for _ in range(100):
+        n = int(rng.integers(1, 60))
+        keys, values = rng.integers(0, 7, n), rng.normal(size=n)
+        groups, medians = group_medians(keys, values)
+        np.testing.assert_array_equal(groups, np.unique(keys))
+        np.testing.assert_array_equal(medians, [np.median(values[keys == k]) for k in groups])
+    empty = group_medians(np.zeros(0, dtype=np.int64), np.zeros(0))
+    assert len(empty[0]) == len(empty[1]) == 0

@@ -156,6 +156,19 @@ def _residuals(p: FloatArray, n: FloatArray, c: FloatArray, s: FloatArray, inv: 
     return e, jac, inlier
 
 
+def group_medians(keys: NDArray[np.int64], values: FloatArray) -> tuple[NDArray[np.int64], FloatArray]:
+    """The distinct ``keys`` (sorted) and the median of the ``values`` of each (as ``np.median``)."""
+    if len(keys) == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(0)
+    order = np.lexsort((values, keys))
+    k, v = keys[order], values[order]
+    starts = np.flatnonzero(np.r_[True, k[1:] != k[:-1]])
+    counts = np.diff(np.r_[starts, len(k)])
+    low = starts + (counts - 1) // 2
+    high = starts + counts // 2
+    return k[starts], (v[low] + v[high]) / 2.0
+
+
 def find_arc_holes(alpha: NDArray[np.float32], colours: NDArray[np.float32], tape: BoolArray,
                    exclude: BoolArray, ref_centres: FloatArray, ref_shapes: FloatArray,
                    ref_colours: FloatArray, ref_edge_count: float, tape_colour: FloatArray, *, min_votes: float = 0.25,
@@ -251,9 +264,9 @@ def find_arc_holes(alpha: NDArray[np.float32], colours: NDArray[np.float32], tap
     z = np.einsum("kji,kj->ki", chol[qi], d)
     sector = ((np.arctan2(z[:, 1], z[:, 0]) + np.pi) / (2 * np.pi) * SECTORS).astype(np.int64) % SECTORS
     hits = np.unique(qi[inlier] * SECTORS + sector[inlier])
+    groups, medians = group_medians(qi[inlier], slope[pi[inlier]])
     sharp = np.zeros(q)
-    for k in np.unique(qi[inlier]).tolist():
-        sharp[k] = np.median(slope[pi[inlier & (qi == k)]]) / max(ref_slope, 1e-6)
+    sharp[groups] = medians / max(ref_slope, 1e-6)
     arc = np.bincount(hits // SECTORS, minlength=q)[:q] / SECTORS
     # interior samples: d = L⁻ᵀ z
     linv_t = np.linalg.inv(np.transpose(chol, (0, 2, 1)))  # (Q, 2, 2)
