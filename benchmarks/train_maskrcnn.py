@@ -102,7 +102,7 @@ def shipped_config():
 
 
 def train(work: Path, out: Path, minutes: float, epochs: int, lr: float, batch_size: int, resume: bool,
-          captures: int, tune: int = 0, init_weights: Path | None = None) -> None:
+          captures: int, tune: int = 0, init_weights: Path | None = None, tune_repeat: int = 1) -> None:
     import torch
     from spinemocap_detectors.maskrcnn.model import ModelConfig
     from spinemocap_detectors.maskrcnn.train import TrainOptions, train_maskrcnn
@@ -114,6 +114,9 @@ def train(work: Path, out: Path, minutes: float, epochs: int, lr: float, batch_s
     t0 = time.perf_counter()
     samples = load_samples(sessions, image_size=config.image_size)
     train_set, val = split_groups(samples, 0.05, seed=0)
+    tuning = {str(session) for session in sessions[captures:]}
+    # the fine-tuning captures' training images ``tune_repeat`` times per epoch (the split is the same)
+    train_set += [s for s in train_set if s.group.rsplit(":", 1)[0] in tuning] * (tune_repeat - 1)
     print(f"{len(train_set)} training, {len(val)} validation images, loaded in {time.perf_counter() - t0:.0f} s",
           flush=True)
     options = TrainOptions(epochs=epochs, batch_size=batch_size, lr=lr, time_limit_s=60.0 * minutes, seed=0,
@@ -201,6 +204,7 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--resume", action="store_true")
     t.add_argument("--captures", type=int, default=27, help="train on train/c00 … (this many)")
     t.add_argument("--tune", type=int, default=0, help="and on tune/t00 … (this many)")
+    t.add_argument("--tune-repeat", type=int, default=1, help="each epoch sees the tune captures this many times")
     t.add_argument("--init-weights", type=Path, default=None, help="start from this weights file")
     s = sub.add_parser("ship")
     s.add_argument("--weights", type=Path, required=True)
@@ -213,7 +217,7 @@ def main(argv: list[str] | None = None) -> int:
         render(args.work, args.captures, args.frames, args.test_frames, args.tune)
     elif args.cmd == "train":
         train(args.work, args.out or args.work / "maskrcnn.pt", args.minutes, args.epochs, args.lr,
-              args.batch_size, args.resume, args.captures, args.tune, args.init_weights)
+              args.batch_size, args.resume, args.captures, args.tune, args.init_weights, args.tune_repeat)
     elif args.cmd == "ship":
         ship(args.weights)
     else:
