@@ -81,10 +81,11 @@ class Mrf2Params:
     weights : :class:`Mrf2Weights`
     rounds : association/frame rounds (continuous; stops when the refined positions associate
         the same blobs as the round did; rounds after the first re-measure the dots from the
-        refined positions and run half the LM iterations). Default 2: where MRF1 leaves dots outside their blobs' gate — the ends
-        of a strongly bent tape — the second round associates them (with the measurement's wider
-        gate, :func:`measure`: 70° forward bend 2.13 → 0.60 mm mean, max 8.8 → 1.0 mm; golf swing
-        1.30 → 0.51 mm; conditions benchmark, 5 frames).
+        refined positions and run half the LM iterations). Default 2: where MRF1 leaves dots
+        outside their blobs' gate — the ends of a strongly bent tape — the second round
+        associates them (with the measurement's wider gate, :func:`measure`: 70° forward bend
+        2.13 → 0.60 mm mean, max 8.8 → 1.0 mm; golf swing 1.30 → 0.51 mm; conditions benchmark,
+        5 frames).
     lm_iterations : LM iterations per round. Default 4.
     particles : particles per node (particle BP). Default 12.
     schedule : particle BP schedule. Default 8 iterations, 3 slice steps, walk 1.0 → 0.05 mm.
